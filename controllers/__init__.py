@@ -1,0 +1,1 @@
+"""Whole-body control for a floating-base humanoid: numpy + pinocchio + osqp, no pydrake."""

@@ -1,0 +1,140 @@
+"""The whole-body controller: command vector + measured state -> joint torques, every QP tick.
+
+It smooths the 20 Hz command stream into joint and pelvis references, asks its locomotion
+planner (standing balance here; walking plugs in through the same interface) for CoM, feet
+and contact references, and solves the whole-body QP.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .command import CommandLayout, CommandSanitizer
+from .model import RobotModel
+from .wbqp import QpReferences, QpResult, QpWeights, WholeBodyQP
+
+
+class ReferenceSmoother:
+    """Critically damped second-order filter with a velocity cap: smooth (x, v, a) toward targets."""
+
+    def __init__(self, x0: np.ndarray, omega: float, v_max: np.ndarray):
+        self.x = np.array(x0, dtype=float)
+        self.v = np.zeros_like(self.x)
+        self.a = np.zeros_like(self.x)
+        self.omega = omega
+        self.v_max = np.broadcast_to(v_max, self.x.shape).astype(float)
+
+    def step(self, target: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        w = self.omega
+        a = w * w * (target - self.x) - 2.0 * w * self.v
+        v = np.clip(self.v + a * dt, -self.v_max, self.v_max)
+        self.a = (v - self.v) / dt
+        self.x = self.x + 0.5 * (self.v + v) * dt
+        self.v = v
+        return self.x, self.v, self.a
+
+
+@dataclass
+class ControllerConfig:
+    dt: float = 0.002                 # QP period (500 Hz)
+    smoothing_omega: float = 30.0     # rad/s, command smoother bandwidth
+    joint_speed_fraction: float = 0.5  # smoothed references move at most this fraction of v_max
+    weights: QpWeights | None = None
+
+
+class StandingPlanner:
+    """Double support: CoM over the middle of the feet, pelvis heading from the feet."""
+
+    def __init__(self, robot: RobotModel):
+        self.robot = robot
+
+    def references(self, refs: QpReferences) -> None:
+        robot = self.robot
+        soles = [robot.frame_pose(f.sole_frame) for f in robot.spec.feet.values()]
+        refs.com_xy = 0.5 * (soles[0].translation[:2] + soles[1].translation[:2])
+        heading = soles[0].rotation[:2, 0] + soles[1].rotation[:2, 0]   # mean x axis of the feet
+        yaw = float(np.arctan2(heading[1], heading[0]))
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        refs.R_WB = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        for side in robot.spec.feet:
+            refs.in_contact[side] = True
+            refs.force_scale[side] = 1.0
+
+
+class WholeBodyController:
+    """Owns the QP, the command sanitizer and smoothers; `step()` is one 500 Hz tick."""
+
+    def __init__(self, robot: RobotModel, layout: CommandLayout, config: ControllerConfig | None = None):
+        self.robot = robot
+        self.layout = layout
+        self.config = config or ControllerConfig()
+        self.qp = WholeBodyQP(robot, self.config.weights)
+        self.sanitize = CommandSanitizer(layout)
+        self.planner = StandingPlanner(robot)
+        spec = robot.spec
+        # Command channel -> actuated joint index and how to turn the channel into a joint angle.
+        self._joint_channels: list[tuple[int, int]] = []
+        self._gripper_channels: list[tuple[int, int, object]] = []
+        for i, ch in enumerate(spec.channels):
+            if ch.joint is not None:
+                self._joint_channels.append((i, robot.joint_index[ch.joint]))
+            elif ch.gripper is not None:
+                g = spec.grippers[ch.gripper]
+                self._gripper_channels.append((i, robot.joint_index[g.joint], g))
+        self.commanded_joints = np.zeros(robot.na, bool)
+        for _, j in self._joint_channels:
+            self.commanded_joints[j] = True
+        for _, j, _ in self._gripper_channels:
+            self.commanded_joints[j] = True
+        self.i_height = spec.channel_index("pelvis_height")
+        self.pelvis_z_nominal = self._nominal_pelvis_height()
+        self.joint_smoother: ReferenceSmoother | None = None
+        self.height_smoother: ReferenceSmoother | None = None
+        self.last_result: QpResult | None = None
+
+    def _nominal_pelvis_height(self) -> float:
+        q = self.robot.q_nominal
+        pin.framesForwardKinematics(self.robot.model, self.robot.data, q)
+        return float(self.robot.frame_pose(self.robot.spec.base_body).translation[2])
+
+    def reset(self, q: np.ndarray) -> None:
+        """Start the reference smoothers at the measured configuration."""
+        c = self.config
+        self.joint_smoother = ReferenceSmoother(q[7:], c.smoothing_omega, c.joint_speed_fraction * self.robot.v_max)
+        self.height_smoother = ReferenceSmoother(np.zeros(1), c.smoothing_omega / 3.0, np.array([0.15]))
+
+    def joint_targets(self, cmd: np.ndarray) -> np.ndarray:
+        """Actuated joint targets from a (sanitized) command; uncommanded joints keep nominal."""
+        target = self.robot.q_nominal[7:].copy()
+        for i, j in self._joint_channels:
+            target[j] = cmd[i]
+        for i, j, g in self._gripper_channels:
+            target[j] = g.joint_target(cmd[i])
+        return target
+
+    def step(self, q: np.ndarray, v: np.ndarray, command: np.ndarray) -> np.ndarray:
+        """One control tick: returns actuated joint torques (Pinocchio joint order), never NaN."""
+        if self.joint_smoother is None:
+            self.reset(q)
+        dt = self.config.dt
+        cmd = self.sanitize(command)
+        q_ref, v_ref, a_ref = self.joint_smoother.step(self.joint_targets(cmd), dt)
+        dz, vz, _ = self.height_smoother.step(np.array([cmd[self.i_height]]), dt)
+        weights = self.qp.w
+        refs = QpReferences(
+            pelvis_z=self.pelvis_z_nominal + float(dz[0]), pelvis_vz=float(vz[0]),
+            q_ref=q_ref, v_ref=v_ref, a_ref=a_ref,
+            joint_w=np.where(self.commanded_joints, weights.joint_w, 0.0),
+        )
+        t0 = time.perf_counter()
+        self.robot.update(q, v)
+        t_model = (time.perf_counter() - t0) * 1e6
+        self.planner.references(refs)
+        result = self.qp.solve(q, v, refs, model_updated=True)
+        result.t_model_us = t_model
+        self.last_result = result
+        return result.tau

@@ -1,0 +1,16 @@
+"""Robot names -> spec files in models/."""
+
+from __future__ import annotations
+
+from controllers.robot_spec import RobotSpec, load_spec_file
+
+from .paths import MODELS_DIR
+
+ROBOTS = {"talos": MODELS_DIR / "talos.yaml"}
+
+
+def load_robot_spec(name: str) -> RobotSpec:
+    """Load a robot spec by name; an unknown name lists the valid ones."""
+    if name not in ROBOTS:
+        raise ValueError(f"unknown robot {name!r}; valid robots: {', '.join(sorted(ROBOTS))}")
+    return load_spec_file(ROBOTS[name])

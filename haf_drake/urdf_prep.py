@@ -1,0 +1,170 @@
+"""Prepare a robot URDF for Drake: what Drake refuses or cannot draw, fixed once, cached.
+
+The example-robot-data Talos URDF needs four fixes before Drake loads and shows it:
+  * mesh collisions are dropped (Drake's convex hulls reject STL) and primitive contact
+    geometry is added instead: corner spheres under each sole, boxes on the fingertips;
+  * `<mimic>` tags on fixed joints are removed (Drake refuses them);
+  * every non-fixed joint gets a transmission, so every commanded joint is actuated;
+  * STL visuals are converted to OBJ in the local cache (Drake's renderer does not draw STL).
+The converted meshes are licensed CC BY-NC-ND with the robot: they stay in the cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from controllers.robot_spec import RobotSpec
+
+from .paths import cache_dir, example_robot_data_dir
+
+PREP_VERSION = "4"  # bump when the preparation changes, to refresh caches
+CONTACT_STIFFNESS = 2.0e5      # N/m per corner sphere
+CONTACT_DISSIPATION = 0.01     # s, SAP relaxation-like Hunt-Crossley dissipation
+FOOT_FRICTION = 1.0
+FINGER_FRICTION = 1.0
+FINGER_BOX = (0.012, 0.018, 0.035)
+DEFAULT_MATERIALS = {
+    "LightGrey": "0.7 0.7 0.7 1", "DarkGrey": "0.3 0.3 0.3 1", "Orange": "1.0 0.5 0.1 1",
+    "Black": "0.1 0.1 0.1 1", "FlatBlack": "0.1 0.1 0.1 1", "White": "0.95 0.95 0.95 1",
+    "Grey": "0.5 0.5 0.5 1", "Red": "0.8 0.1 0.1 1", "Blue": "0.1 0.2 0.8 1",
+}
+
+
+def _mesh_to_obj(mesh_path: Path, out_dir: Path, robots_dir: Path) -> Path:
+    """Convert one STL to OBJ under out_dir, keeping its relative layout; reuse when present."""
+    try:
+        rel = mesh_path.relative_to(robots_dir)
+    except ValueError:
+        rel = Path(mesh_path.name)
+    out = (out_dir / rel).with_suffix(".obj")
+    if not out.exists():
+        import trimesh
+
+        out.parent.mkdir(parents=True, exist_ok=True)
+        mesh = trimesh.load(mesh_path, force="mesh")
+        tmp = out.with_suffix(".tmp.obj")
+        mesh.export(tmp, file_type="obj", include_normals=True)
+        tmp.replace(out)
+    return out
+
+
+def _resolve_mesh(filename: str, robots_dir: Path, urdf_dir: Path) -> Path:
+    prefix = "package://example-robot-data/robots/"
+    if filename.startswith(prefix):
+        return robots_dir / filename[len(prefix):]
+    if filename.startswith("package://"):
+        # package://<name>/rest: assume a sibling layout under robots_dir
+        return robots_dir / filename[len("package://"):].split("/", 1)[1]
+    return (urdf_dir / filename).resolve()
+
+
+def _proximity(friction: float) -> ET.Element:
+    props = ET.Element("drake:proximity_properties")
+    ET.SubElement(props, "drake:point_contact_stiffness", value=str(CONTACT_STIFFNESS))
+    ET.SubElement(props, "drake:hunt_crossley_dissipation", value=str(CONTACT_DISSIPATION))
+    ET.SubElement(props, "drake:mu_dynamic", value=str(friction))
+    ET.SubElement(props, "drake:mu_static", value=str(friction))
+    return props
+
+
+def _collision(name: str, xyz: tuple[float, ...], geometry: ET.Element, friction: float) -> ET.Element:
+    col = ET.Element("collision", name=name)
+    ET.SubElement(col, "origin", xyz=" ".join(f"{v:.6f}" for v in xyz), rpy="0 0 0")
+    geo = ET.SubElement(col, "geometry")
+    geo.append(geometry)
+    col.append(_proximity(friction))
+    return col
+
+
+def _sole_offset(root: ET.Element, spec: RobotSpec, side: str) -> tuple[float, float, float]:
+    """Position of the sole frame in its parent (foot) body, from the fixed joint."""
+    foot = spec.feet[side]
+    for joint in root.iter("joint"):
+        child = joint.find("child")
+        if child is not None and child.get("link") == foot.sole_frame:
+            parent = joint.find("parent").get("link")
+            if parent != foot.body:
+                raise ValueError(f"sole frame {foot.sole_frame} is attached to {parent}, not {foot.body}")
+            origin = joint.find("origin")
+            return tuple(float(v) for v in origin.get("xyz", "0 0 0").split())
+    raise ValueError(f"sole frame {foot.sole_frame!r} not found in the URDF")
+
+
+def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True) -> Path:
+    """Return the path of a Drake-ready URDF for `spec`, building it (and its OBJ meshes) once."""
+    robots_dir = example_robot_data_dir()
+    src = robots_dir / spec.urdf
+    if not src.exists():
+        raise FileNotFoundError(f"robot spec {spec.name!r} names {spec.urdf}, not found under {robots_dir}")
+    key = hashlib.sha1(f"{PREP_VERSION}|{src.read_bytes().hex()[:4096]}|{spec}|{convert_meshes}".encode()).hexdigest()[:12]
+    out_dir = cache_dir() / "robots" / spec.name
+    out = out_dir / f"{spec.name}_{key}.urdf"
+    if out.exists():
+        return out
+
+    ET.register_namespace("drake", "http://drake.mit.edu")
+    tree = ET.parse(src)
+    root = tree.getroot()
+    root.set("xmlns:drake", "http://drake.mit.edu")
+
+    for tag in ("gazebo", "transmission"):
+        for el in list(root.findall(tag)):
+            root.remove(el)
+    defined = {m.get("name") for m in root.findall("material")}
+    for name, rgba in DEFAULT_MATERIALS.items():
+        if name not in defined:
+            mat = ET.Element("material", name=name)
+            ET.SubElement(mat, "color", rgba=rgba)
+            root.insert(0, mat)
+
+    mesh_dir = out_dir / "meshes"
+    links = {link.get("name"): link for link in root.findall("link")}
+    for link in links.values():
+        for col in list(link.findall("collision")):
+            link.remove(col)
+        for vis in link.findall("visual"):
+            mesh = vis.find("geometry/mesh")
+            if mesh is None:
+                continue
+            path = _resolve_mesh(mesh.get("filename"), robots_dir, src.parent)
+            if convert_meshes and path.suffix.lower() == ".stl":
+                path = _mesh_to_obj(path, mesh_dir, robots_dir)
+            mesh.set("filename", str(path))
+
+    for joint in root.findall("joint"):
+        dynamics = joint.find("dynamics")
+        if dynamics is not None and "friction" in dynamics.attrib:
+            del dynamics.attrib["friction"]  # Drake models no joint friction; keep both models alike
+        mimic = joint.find("mimic")
+        if mimic is not None and joint.get("type") == "fixed":
+            joint.remove(mimic)
+        if joint.get("type") != "fixed":
+            name = joint.get("name")
+            trans = ET.SubElement(root, "transmission", name=f"{name}_trans")
+            ET.SubElement(trans, "type").text = "transmission_interface/SimpleTransmission"
+            ET.SubElement(ET.SubElement(trans, "joint", name=name), "hardwareInterface").text = "EffortJointInterface"
+            act = ET.SubElement(trans, "actuator", name=f"{name}_motor")
+            ET.SubElement(act, "mechanicalReduction").text = "1"
+
+    r = spec.foot_contact_radius
+    for side, foot in spec.feet.items():
+        sx, sy, sz = _sole_offset(root, spec, side)
+        for k, (cx, cy, _) in enumerate(spec.foot_corners()):
+            sphere = ET.Element("sphere", radius=str(r))
+            links[foot.body].append(_collision(f"{side}_sole_corner_{k}", (sx + cx, sy + cy, sz + r), sphere, FOOT_FRICTION))
+    for side, gripper in spec.grippers.items():
+        for finger in gripper.fingers:
+            if finger not in links:
+                raise ValueError(f"gripper {side}: finger link {finger!r} not in the URDF")
+            inertial = links[finger].find("inertial/origin")
+            xyz = tuple(float(v) for v in inertial.get("xyz", "0 0 0").split()) if inertial is not None else (0, 0, 0)
+            box = ET.Element("box", size=" ".join(str(v) for v in FINGER_BOX))
+            links[finger].append(_collision(f"{finger}_pad", xyz, box, FINGER_FRICTION))
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    tree.write(tmp, encoding="unicode", xml_declaration=True)
+    tmp.replace(out)
+    return out

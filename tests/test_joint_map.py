@@ -1,0 +1,79 @@
+"""Drake and Pinocchio describe the same robot: mass matrix, bias terms and frame poses agree."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from pydrake.systems.framework import DiagramBuilder
+
+from haf_drake.plant import add_robot_plant
+from haf_drake.robots import load_robot_spec
+
+
+@pytest.fixture(scope="module")
+def handles():
+    builder = DiagramBuilder()
+    return add_robot_plant(builder, load_robot_spec("talos"))
+
+
+def random_state(robot, rng):
+    q = pin.randomConfiguration(robot.model, -np.ones(robot.nq), np.ones(robot.nq))
+    q[3:7] = pin.Quaternion(pin.SE3.Random().rotation).coeffs()
+    q[7:] = rng.uniform(robot.q_min, robot.q_max)
+    return q, rng.standard_normal(robot.nv)
+
+
+def velocity_map(smap, q):
+    """T with v_drake = T v_pin (a linear map at fixed q)."""
+    T = np.zeros((smap.nv_drake, smap.robot.nv))
+    for k in range(smap.robot.nv):
+        e = np.zeros(smap.robot.nv)
+        e[k] = 1.0
+        T[:, k] = smap.pin_to_drake(q, e)[smap.nq_drake:]
+    return T
+
+
+def test_state_round_trip(handles):
+    rng = np.random.default_rng(1)
+    smap = handles.state_map
+    for _ in range(5):
+        q, v = random_state(handles.robot, rng)
+        q2, v2 = smap.drake_to_pin(smap.pin_to_drake(q, v))
+        assert np.allclose(q, q2) and np.allclose(v, v2)
+
+
+def test_actuation_map_is_a_permutation_by_name(handles):
+    smap, plant = handles.state_map, handles.plant
+    tau = np.arange(handles.robot.na, dtype=float)
+    u = smap.pin_torque_to_actuation(tau)
+    for k, idx in enumerate(plant.GetJointActuatorIndices(handles.instance)):
+        name = plant.get_joint_actuator(idx).joint().name()
+        assert u[k] == tau[handles.robot.joint_index[name]]
+    assert np.array_equal(smap.actuation_to_pin_torque(u), tau)
+
+
+def test_dynamics_and_frames_agree(handles):
+    plant, robot, smap = handles.plant, handles.robot, handles.state_map
+    context = plant.CreateDefaultContext()
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q, v = random_state(robot, rng)
+        plant.SetPositionsAndVelocities(context, smap.pin_to_drake(q, v))
+        T = velocity_map(smap, q)
+        M_drake = plant.CalcMassMatrix(context)
+        pin.crba(robot.model, robot.data, q)
+        M_pin = np.triu(robot.data.M) + np.triu(robot.data.M, 1).T
+        assert np.allclose(T.T @ M_drake @ T, M_pin, atol=1e-9)
+        # Bias: Drake's C v - tau_g, plus M_d Tdot v_pin (the base velocity frame rotates).
+        C_d = plant.CalcBiasTerm(context) - plant.CalcGravityGeneralizedForces(context)
+        R = pin.Quaternion(q[3:7]).matrix()
+        Tdot_v = np.zeros(smap.nv_drake)
+        b = smap.base_v0
+        Tdot_v[b + 3:b + 6] = R @ np.cross(v[3:6], v[0:3])
+        nle_from_drake = T.T @ (C_d + M_drake @ Tdot_v)
+        nle_pin = pin.nonLinearEffects(robot.model, robot.data, q, v)
+        assert np.allclose(nle_from_drake, nle_pin, atol=1e-8)
+        pin.framesForwardKinematics(robot.model, robot.data, q)
+        for name in [robot.spec.camera.frame, robot.spec.torso_body, *robot.spec.hands.values(),
+                     *(f.sole_frame for f in robot.spec.feet.values())]:
+            X_WF = plant.GetFrameByName(name).CalcPoseInWorld(context)
+            assert np.allclose(X_WF.GetAsMatrix4(), robot.data.oMf[robot.model.getFrameId(name)].homogeneous, atol=1e-9)
