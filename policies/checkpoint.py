@@ -1,0 +1,215 @@
+"""Run checkpoints: one folder per checkpoint, written atomically.
+
+Folder contents:
+    config.json        model kind, model config, action layout, robot, state dim, git commit,
+                       step, and the SHA-256 of every other file (written last)
+    stats.json         normalization statistics (:class:`~policies.normalize.Normalizer`)
+    model.safetensors  inference weights (the EMA weights when training used EMA)
+    optim.pt           optional training state for resume (raw weights, optimizer, ...)
+
+A run folder keeps checkpoints under ``checkpoints/step_XXXXXXXX``; :func:`load` accepts a
+run folder (latest checkpoint) or a checkpoint folder. Loading refuses a robot, action layout
+or state dimension other than the expected one (naming the field), and a corrupt or
+truncated file (checksum), before any model is built: no half-loaded model is returned.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from .layout import ActionLayout
+from .normalize import Normalizer
+
+FORMAT_VERSION = 1
+CONFIG, STATS, WEIGHTS, TRAIN_STATE = "config.json", "stats.json", "model.safetensors", "optim.pt"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be read (missing, corrupt, truncated)."""
+
+
+class CheckpointMismatch(ValueError):
+    """A readable checkpoint made for another robot / action layout / state dimension."""
+
+
+@dataclass
+class Checkpoint:
+    model: nn.Module
+    normalizer: Normalizer
+    meta: dict[str, Any]
+    path: Path
+
+    @property
+    def layout(self) -> ActionLayout:
+        return ActionLayout.from_dict(self.meta["action_layout"])
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def git_commit() -> str | None:
+    """The repository's HEAD commit (with '-dirty' when the tree has changes), if any."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                             text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "policies"], cwd=root,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+    except Exception:
+        return None
+    return sha + ("-dirty" if dirty else "")
+
+
+def model_meta(model: nn.Module, robot: str) -> dict[str, Any]:
+    return {"format_version": FORMAT_VERSION, "model_kind": model.kind,
+            "model_config": model.config.to_dict(), "action_layout": model.layout.to_dict(),
+            "robot": robot, "state_dim": int(model.state_dim)}
+
+
+def save_checkpoint(path: str | Path, model: nn.Module, normalizer: Normalizer, robot: str,
+                    step: int = 0, state_dict: Mapping[str, torch.Tensor] | None = None,
+                    train_state: Mapping[str, Any] | None = None,
+                    extra: Mapping[str, Any] | None = None) -> Path:
+    """Write a checkpoint folder atomically (temporary folder, then rename).
+
+    Args:
+        state_dict: weights to store (default: ``model.state_dict()``), e.g. EMA weights.
+        train_state: optional resume state saved as optim.pt.
+        extra: extra JSON-able metadata stored under ``"extra"``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    sd = state_dict if state_dict is not None else model.state_dict()
+    save_file({k: v.detach().cpu().contiguous() for k, v in sd.items()}, str(tmp / WEIGHTS))
+    (tmp / STATS).write_text(json.dumps(normalizer.to_dict()))
+    files = [WEIGHTS, STATS]
+    if train_state is not None:
+        torch.save(dict(train_state), tmp / TRAIN_STATE)
+        files.append(TRAIN_STATE)
+    meta = {**model_meta(model, robot), "step": int(step), "git_commit": git_commit(),
+            "sha256": {f: _sha256(tmp / f) for f in files}, "extra": dict(extra or {})}
+    (tmp / CONFIG).write_text(json.dumps(meta, indent=2))
+    if path.exists():
+        old = path.parent / f".{path.name}.old-{os.getpid()}"
+        os.replace(path, old)
+        os.replace(tmp, path)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, path)
+    return path
+
+
+def list_checkpoints(run_dir: str | Path) -> list[Path]:
+    d = Path(run_dir) / "checkpoints"
+    if not d.is_dir():
+        return []
+    return sorted((p for p in d.glob("step_*") if (p / CONFIG).exists()), key=lambda p: p.name)
+
+
+def resolve(path: str | Path) -> Path:
+    """A checkpoint folder, or the latest checkpoint of a run folder."""
+    path = Path(path)
+    if (path / CONFIG).exists():
+        return path
+    ckpts = list_checkpoints(path)
+    if not ckpts:
+        raise CheckpointError(f"no checkpoint at {path} (no {CONFIG} and no checkpoints/)")
+    return ckpts[-1]
+
+
+def read_meta(path: str | Path) -> dict[str, Any]:
+    path = resolve(path)
+    try:
+        meta = json.loads((path / CONFIG).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"corrupt or unreadable {path / CONFIG}: {e}") from e
+    for key in ("format_version", "model_kind", "model_config", "action_layout", "robot",
+                "state_dim", "sha256"):
+        if key not in meta:
+            raise CheckpointError(f"{path / CONFIG} lacks field {key!r}")
+    if meta["format_version"] != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: format version {meta['format_version']}, this code "
+                              f"reads {FORMAT_VERSION}")
+    return meta
+
+
+def check_compatible(meta: Mapping[str, Any], expect_layout: ActionLayout | None = None,
+                     expect_robot: str | None = None, expect_state_dim: int | None = None,
+                     where: str = "checkpoint") -> None:
+    """Raise :class:`CheckpointMismatch` naming the first field that differs."""
+    if expect_robot is not None and meta["robot"] != expect_robot:
+        raise CheckpointMismatch(f"{where} robot differs: it was made for {meta['robot']!r}, "
+                                 f"expected {expect_robot!r}")
+    if expect_layout is not None:
+        diff = ActionLayout.from_dict(meta["action_layout"]).describe_difference(expect_layout)
+        if diff:
+            raise CheckpointMismatch(f"{where} {diff} (checkpoint vs expected)")
+    if expect_state_dim is not None and int(meta["state_dim"]) != int(expect_state_dim):
+        raise CheckpointMismatch(f"{where} state_dim differs: {meta['state_dim']} vs expected "
+                                 f"{expect_state_dim}")
+
+
+def verify_files(path: Path, meta: Mapping[str, Any], names=(WEIGHTS, STATS)) -> None:
+    for name in names:
+        f = path / name
+        if not f.exists():
+            raise CheckpointError(f"{f} is missing")
+        want = meta["sha256"].get(name)
+        if want is None or _sha256(f) != want:
+            raise CheckpointError(f"{f} is corrupt or truncated (checksum mismatch)")
+
+
+def load(path: str | Path, expect_layout: ActionLayout | None = None,
+         expect_robot: str | None = None, expect_state_dim: int | None = None,
+         map_location: str | torch.device = "cpu") -> Checkpoint:
+    """Load a checkpoint (folder or run folder) after checking it fits the robot."""
+    from .factory import build_policy
+
+    path = resolve(path)
+    meta = read_meta(path)
+    check_compatible(meta, expect_layout, expect_robot, expect_state_dim)
+    verify_files(path, meta)
+    try:
+        weights = load_file(str(path / WEIGHTS), device=str(map_location))
+        normalizer = Normalizer.from_dict(json.loads((path / STATS).read_text()),
+                                          required=("state", "actions"))
+    except Exception as e:
+        raise CheckpointError(f"cannot read {path}: {e}") from e
+    layout = ActionLayout.from_dict(meta["action_layout"])
+    normalizer.require(("state", "actions"),
+                       {"state": int(meta["state_dim"]), "actions": layout.dim})
+    model = build_policy(meta["model_kind"], layout, int(meta["state_dim"]),
+                         meta["model_config"])
+    try:
+        model.load_state_dict(weights, strict=True)
+    except RuntimeError as e:
+        raise CheckpointError(f"weights in {path} do not fit a {meta['model_kind']} model "
+                              f"with its config: {e}") from e
+    return Checkpoint(model.to(map_location).eval(), normalizer, meta, path)
+
+
+def load_train_state(path: str | Path) -> dict[str, Any]:
+    """The resume state (optim.pt) of a checkpoint, checksum-verified."""
+    path = resolve(path)
+    meta = read_meta(path)
+    verify_files(path, meta, (TRAIN_STATE,))
+    return torch.load(path / TRAIN_STATE, map_location="cpu", weights_only=True)

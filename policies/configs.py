@@ -1,0 +1,108 @@
+"""Frozen model configs with ``tiny`` (tests) and ``small`` (CPU training) presets.
+
+The action layout and state dimension are not part of these configs: they come from the
+robot spec and are passed to the model constructor (and recorded in the checkpoint).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class _ConfigIO:
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)  # type: ignore[arg-type]
+
+    @classmethod
+    def from_dict(cls: type[T], d: dict[str, Any]) -> T:
+        names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown config fields {sorted(unknown)}")
+        return cls(**d)
+
+    def replace(self: T, **kw) -> T:
+        return dataclasses.replace(self, **kw)  # type: ignore[type-var]
+
+
+@dataclass(frozen=True)
+class FlowVLAConfig(_ConfigIO):
+    """Single-stage flow VLA and HAF-VLA (same backbone and expert).
+
+    Flow convention (the paper's): tau = 0 is noise, tau = 1 is data.
+    ``time_distribution``: "uniform" (paper eq. 3, default, used for every stage and for the
+    single-stage baseline so the comparison is fair) or "beta" (pi0-style Beta(a, b) on the
+    noise-side time 1 - tau, i.e. skewed toward noise).
+    """
+
+    horizon: int = 100
+    image_size: int = 64
+    image_downsamples: int = 3        # tokens = (image_size / 2**downsamples) ** 2
+    image_channels: int = 32
+    width: int = 128                  # prefix transformer width
+    depth: int = 4                    # layers of prefix and of action expert (layer-wise KV)
+    heads: int = 4
+    expert_width: int = 96
+    mlp_ratio: float = 2.0
+    language: str = "learned"         # learned | minilm | auto (resolve before building)
+    vocab_size: int = 1024
+    max_text_tokens: int = 12
+    state_bins: int = 256
+    state_range: float = 3.0          # normalized state clipped to +-range before binning
+    time_distribution: str = "uniform"
+    beta_a: float = 1.5
+    beta_b: float = 1.0
+    num_steps: int = 10               # Euler steps per sample (per stage for HAF)
+
+    @classmethod
+    def tiny(cls, **kw) -> "FlowVLAConfig":
+        base = dict(horizon=16, image_size=32, image_downsamples=3, image_channels=16,
+                    width=32, depth=2, heads=2, expert_width=32, vocab_size=256,
+                    max_text_tokens=8)
+        return cls(**{**base, **kw})
+
+    @classmethod
+    def small(cls, **kw) -> "FlowVLAConfig":
+        base = dict(horizon=100, image_size=96, image_downsamples=4, image_channels=48,
+                    width=192, depth=4, heads=6, expert_width=128, vocab_size=2048,
+                    max_text_tokens=16)
+        return cls(**{**base, **kw})
+
+
+@dataclass(frozen=True)
+class ACTConfig(_ConfigIO):
+    """ACT baseline: CVAE transformer with action chunking (L1 + kl_weight * KL)."""
+
+    horizon: int = 100
+    image_size: int = 64
+    image_downsamples: int = 3
+    image_channels: int = 32
+    width: int = 128
+    heads: int = 4
+    encoder_layers: int = 2           # CVAE posterior encoder
+    fusion_layers: int = 2            # observation encoder of the decoder
+    decoder_layers: int = 2
+    mlp_ratio: float = 2.0
+    latent_dim: int = 16
+    kl_weight: float = 10.0
+    language: str = "learned"
+    vocab_size: int = 1024
+    max_text_tokens: int = 12
+
+    @classmethod
+    def tiny(cls, **kw) -> "ACTConfig":
+        base = dict(horizon=16, image_size=32, image_channels=16, width=32, heads=2,
+                    encoder_layers=1, fusion_layers=1, decoder_layers=1, latent_dim=8,
+                    vocab_size=256, max_text_tokens=8)
+        return cls(**{**base, **kw})
+
+    @classmethod
+    def small(cls, **kw) -> "ACTConfig":
+        base = dict(horizon=100, image_size=96, image_downsamples=4, image_channels=48,
+                    width=192, heads=6, encoder_layers=3, fusion_layers=3, decoder_layers=3,
+                    latent_dim=32, vocab_size=2048, max_text_tokens=16)
+        return cls(**{**base, **kw})

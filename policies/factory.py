@@ -1,0 +1,59 @@
+"""Build a policy by kind name: flow | haf | haf-alljoint | haf-armfirst | act."""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+from torch import nn
+
+from .configs import ACTConfig, FlowVLAConfig
+from .language import resolve_language
+from .layout import ActionLayout
+
+HAF_VARIANT_OF_KIND = {"haf": "full", "haf-alljoint": "alljoint", "haf-armfirst": "armfirst"}
+KINDS = ("flow", *HAF_VARIANT_OF_KIND, "act")
+
+
+def config_class(kind: str) -> type:
+    if kind not in KINDS:
+        raise ValueError(f"unknown policy kind {kind!r}; one of {KINDS}")
+    return ACTConfig if kind == "act" else FlowVLAConfig
+
+
+def make_config(kind: str, config: str | Mapping[str, Any] | Any = "tiny", **overrides):
+    """A config for ``kind`` from a preset name ("tiny" | "small" | "default"), a dict, or a
+    config object; ``overrides`` replace fields. ``language="auto"`` is resolved here."""
+    cls = config_class(kind)
+    if isinstance(config, str):
+        if config not in ("tiny", "small", "default"):
+            raise ValueError(f"unknown preset {config!r}: tiny | small | default")
+        cfg = cls() if config == "default" else getattr(cls, config)()
+    elif isinstance(config, Mapping):
+        cfg = cls.from_dict(dict(config))
+    else:
+        cfg = config
+    if overrides:
+        cfg = cfg.replace(**overrides)
+    return cfg.replace(language=resolve_language(cfg.language))
+
+
+def build_policy(kind: str, layout: ActionLayout, state_dim: int,
+                 config: str | Mapping[str, Any] | Any = "tiny", **overrides) -> nn.Module:
+    cfg = make_config(kind, config, **overrides)
+    if kind == "flow":
+        from .flow_vla import FlowVLA
+        return FlowVLA(cfg, layout, state_dim)
+    if kind == "act":
+        from .act import ACTPolicy
+        return ACTPolicy(cfg, layout, state_dim)
+    from .haf_vla import HAFVLA
+    return HAFVLA(cfg, layout, state_dim, HAF_VARIANT_OF_KIND[kind])
+
+
+def haf_from_flow(flow_model: nn.Module, kind: str = "haf") -> nn.Module:
+    """HAF-VLA of the given kind initialised from a trained single-stage flow VLA."""
+    from .haf_vla import HAFVLA
+    if getattr(flow_model, "kind", None) != "flow":
+        raise ValueError(f"--init needs a single-stage flow checkpoint, got "
+                         f"{getattr(flow_model, 'kind', None)!r}")
+    return HAFVLA.from_flow_vla(flow_model, HAF_VARIANT_OF_KIND[kind])

@@ -1,0 +1,73 @@
+"""Flow-matching primitives shared by the VLAs and by flow inversion.
+
+Convention (the paper's, eq. 3): tau = 0 is Gaussian noise, tau = 1 is data,
+
+    X_tau = (1 - tau) * eps + tau * A,      target velocity  u = A - eps,
+
+and sampling integrates dX/dtau = v(X, tau) with explicit Euler from tau = 0 to 1
+(tau_k = k / N, k = 0..N-1). (openpi uses the opposite end for noise.) Stage masks m
+(paper eq. 3) zero both the noisy input and the target on inactive dimensions.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+VelocityFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def sample_time(batch: int, distribution: str, generator: torch.Generator | None = None,
+                beta: tuple[float, float] = (1.5, 1.0), device=None) -> torch.Tensor:
+    """Flow times tau in (0, 1), shape (B,). "uniform" is eq. 3; "beta" draws s ~ Beta(a, b)
+    and returns tau = 1 - s (mass toward the noise end, as pi0's Beta(1.5, 1))."""
+    if distribution == "uniform":
+        tau = torch.rand(batch, generator=generator, device=device)
+    elif distribution == "beta":
+        a, b = beta
+        if b != 1.0:
+            raise ValueError("only Beta(a, 1) is supported (seeded inverse-CDF sampling)")
+        u = torch.rand(batch, generator=generator, device=device)
+        tau = 1.0 - u ** (1.0 / a)  # Beta(a, 1) has CDF s**a; tau = 1 - s
+    else:
+        raise ValueError(f"unknown time distribution {distribution!r}")
+    return tau.clamp(1e-3, 1.0 - 1e-3)
+
+
+def flow_targets(actions: torch.Tensor, noise: torch.Tensor, tau: torch.Tensor,
+                 dim_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Masked noisy input X_tau and target u (eq. 3). actions, noise (B,H,D); tau (B,);
+    dim_mask (D,) bool or None (all active)."""
+    t = tau.view(-1, 1, 1)
+    x = (1.0 - t) * noise + t * actions
+    u = actions - noise
+    if dim_mask is not None:
+        m = dim_mask.to(actions.dtype)
+        x, u = x * m, u * m
+    return x, u
+
+
+def masked_flow_loss(velocity: torch.Tensor, target: torch.Tensor,
+                     step_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean squared error over valid (non padded) steps and ALL dimensions (eq. 4's 1/(HD)
+    normalisation, restricted to valid steps). step_mask (B,H) bool, True = real step."""
+    err = (velocity - target).pow(2)
+    if step_mask is None:
+        return err.mean()
+    w = step_mask.to(err.dtype).unsqueeze(-1)
+    return (err * w).sum() / (w.sum() * err.shape[-1]).clamp_min(1.0)
+
+
+def euler_integrate(velocity_fn: VelocityFn, x0: torch.Tensor, num_steps: int,
+                    dim_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Integrate from tau = 0 (noise x0) to tau = 1 with ``num_steps`` Euler steps."""
+    m = None if dim_mask is None else dim_mask.to(x0.dtype)
+    x = x0 if m is None else x0 * m
+    dt = 1.0 / num_steps
+    for k in range(num_steps):
+        tau = torch.full((x.shape[0],), k * dt, dtype=x.dtype, device=x.device)
+        x = x + dt * velocity_fn(x, tau)
+        if m is not None:
+            x = x * m
+    return x

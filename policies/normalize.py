@@ -1,0 +1,139 @@
+"""Normalization statistics for state and actions, shipped with every checkpoint.
+
+Models see normalized tensors; :class:`Normalizer` maps raw robot units in and out. Modes:
+``meanstd`` ((x - mean) / std) or ``quantile`` (q01..q99 mapped to [-1, 1]). Asking for a key
+without statistics, or a tensor whose last dimension differs from the statistics, raises
+(silently skipping normalization is a known bug class of VLA code bases).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+import torch
+
+MODES = ("meanstd", "quantile")
+STD_FLOOR = 1e-3
+
+
+@dataclass(frozen=True)
+class FeatureStats:
+    mean: np.ndarray
+    std: np.ndarray
+    q01: np.ndarray
+    q99: np.ndarray
+
+    @classmethod
+    def from_samples(cls, x: np.ndarray) -> "FeatureStats":
+        x = np.asarray(x, dtype=np.float64).reshape(-1, np.asarray(x).shape[-1])
+        return cls(x.mean(0), x.std(0), np.quantile(x, 0.01, axis=0),
+                   np.quantile(x, 0.99, axis=0))
+
+    @property
+    def dim(self) -> int:
+        return int(self.mean.shape[0])
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {k: np.asarray(getattr(self, k), dtype=float).tolist()
+                for k in ("mean", "std", "q01", "q99")}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "FeatureStats":
+        missing = {"mean", "std", "q01", "q99"} - set(d)
+        if missing:
+            raise KeyError(f"normalization statistics lack fields {sorted(missing)}")
+        arrs = {k: np.asarray(d[k], dtype=np.float64) for k in ("mean", "std", "q01", "q99")}
+        dims = {a.shape for a in arrs.values()}
+        if len(dims) != 1:
+            raise ValueError(f"normalization statistics have inconsistent shapes {dims}")
+        return cls(**arrs)
+
+
+class Normalizer:
+    """Args:
+        stats: per key ("state", "actions", ...) statistics.
+        modes: per key mode; keys absent here use ``meanstd``.
+    """
+
+    def __init__(self, stats: Mapping[str, FeatureStats], modes: Mapping[str, str] | None = None):
+        self.stats = dict(stats)
+        self.modes = {k: (modes or {}).get(k, "meanstd") for k in self.stats}
+        for k, m in self.modes.items():
+            if m not in MODES:
+                raise ValueError(f"unknown normalization mode {m!r} for {k!r}")
+
+    def _affine(self, key: str, like: torch.Tensor):
+        if key not in self.stats:
+            raise KeyError(f"no normalization statistics for {key!r}; have {sorted(self.stats)}")
+        s = self.stats[key]
+        if like.shape[-1] != s.dim:
+            raise ValueError(f"{key!r} has last dimension {like.shape[-1]}, statistics have "
+                             f"{s.dim}")
+        if self.modes[key] == "meanstd":
+            center, scale = s.mean, np.maximum(s.std, STD_FLOOR)
+        else:
+            center, scale = (s.q99 + s.q01) / 2, np.maximum((s.q99 - s.q01) / 2, STD_FLOOR)
+        t = lambda a: torch.as_tensor(a, dtype=like.dtype, device=like.device)  # noqa: E731
+        return t(center), t(scale)
+
+    def normalize(self, key: str, x):
+        xt = torch.as_tensor(x, dtype=torch.float32) if not torch.is_tensor(x) else x.float()
+        c, s = self._affine(key, xt)
+        out = (xt - c) / s
+        return out if torch.is_tensor(x) else out.numpy()
+
+    def unnormalize(self, key: str, x):
+        xt = torch.as_tensor(x, dtype=torch.float32) if not torch.is_tensor(x) else x.float()
+        c, s = self._affine(key, xt)
+        out = xt * s + c
+        return out if torch.is_tensor(x) else out.numpy()
+
+    def normalize_batch(self, batch: Mapping[str, Any], keys: Iterable[str] = ("state", "actions")
+                        ) -> dict[str, Any]:
+        """A copy of the batch with ``keys`` normalized (each must be present)."""
+        out = dict(batch)
+        for k in keys:
+            if k in batch:
+                out[k] = self.normalize(k, batch[k])
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"modes": dict(self.modes),
+                "stats": {k: v.to_dict() for k, v in self.stats.items()}}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], required: Iterable[str] = ()) -> "Normalizer":
+        if "stats" not in d:
+            raise KeyError("normalization file has no 'stats' entry")
+        norm = cls({k: FeatureStats.from_dict(v) for k, v in d["stats"].items()},
+                   d.get("modes"))
+        norm.require(required)
+        return norm
+
+    def require(self, keys: Iterable[str], dims: Mapping[str, int] | None = None) -> None:
+        """Raise unless statistics exist for ``keys`` (with the given dimensions)."""
+        missing = [k for k in keys if k not in self.stats]
+        if missing:
+            raise KeyError(f"normalization statistics missing for {missing}; have "
+                           f"{sorted(self.stats)}")
+        for k, d in (dims or {}).items():
+            if self.stats[k].dim != d:
+                raise ValueError(f"normalization statistics for {k!r} have dimension "
+                                 f"{self.stats[k].dim}, expected {d}")
+
+
+def compute_stats(dataset, modes: Mapping[str, str] | None = None,
+                  max_items: int | None = None) -> Normalizer:
+    """Statistics of "state" and of the valid (unpadded) "actions" steps of a dataset."""
+    n = len(dataset) if max_items is None else min(len(dataset), max_items)
+    states, actions = [], []
+    for i in range(n):
+        item = dataset[i]
+        states.append(np.asarray(item["state"], dtype=np.float64))
+        a = np.asarray(item["actions"], dtype=np.float64)
+        m = item.get("action_mask")
+        actions.append(a if m is None else a[np.asarray(m, dtype=bool)])
+    return Normalizer({"state": FeatureStats.from_samples(np.stack(states)),
+                       "actions": FeatureStats.from_samples(np.concatenate(actions))}, modes)

@@ -1,0 +1,21 @@
+"""Properties every chunk policy (flow, HAF, ACT) exposes to training and the closed loop."""
+
+from __future__ import annotations
+
+import torch
+
+
+class ChunkPolicyMixin:
+    """Needs ``self.config.horizon`` and ``self.layout``; gives horizon, action_dim, device."""
+
+    @property
+    def horizon(self) -> int:
+        return self.config.horizon
+
+    @property
+    def action_dim(self) -> int:
+        return self.layout.dim
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device

@@ -1,0 +1,245 @@
+"""A plain training loop for every policy kind, usable by a CLI.
+
+``train(model, dataset, cfg, out_dir, resume=True)``: AdamW, linear warmup then cosine decay,
+gradient clipping, EMA weights (checkpoints store the EMA weights for inference and the raw
+weights + optimizer for resume), a held-out validation loss (EMA weights, fixed noise seed),
+periodic checkpoints under ``out_dir/checkpoints`` with resume from the latest, TensorBoard
+scalars under ``out_dir/tb`` (skipped with a warning when tensorboard is missing) and a tqdm
+progress bar. The dataset yields the dict items of :mod:`policies.synthetic`; raw units are
+normalized with statistics computed on the training split (or given) and saved with
+every checkpoint.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, Dataset, Subset
+
+from . import checkpoint as ckpt
+from .normalize import Normalizer, compute_stats
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 1000
+    batch_size: int = 32
+    lr: float = 3e-4
+    weight_decay: float = 1e-2
+    warmup_steps: int = 100
+    min_lr_ratio: float = 0.1
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999          # 0 disables EMA
+    val_fraction: float = 0.1
+    val_every: int = 200
+    val_batches: int = 4
+    checkpoint_every: int = 500
+    keep_checkpoints: int = 2
+    log_every: int = 25
+    seed: int = 0
+    num_workers: int = 0
+    robot: str = "unknown"
+    tensorboard: bool = True
+    progress: bool = True
+    device: str = "cpu"
+
+
+def lr_factor(step: int, cfg: TrainConfig) -> float:
+    """Linear warmup to 1, then cosine decay to ``min_lr_ratio`` at ``cfg.steps``."""
+    if step < cfg.warmup_steps:
+        return (step + 1) / max(1, cfg.warmup_steps)
+    frac = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    cos = 0.5 * (1 + math.cos(math.pi * min(1.0, frac)))
+    return cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * cos
+
+
+class EMA:
+    """Exponential moving average of a model's floating-point state (with decay warmup)."""
+
+    def __init__(self, model: nn.Module, decay: float):
+        self.decay = decay
+        self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+    @torch.no_grad()
+    def update(self, model: nn.Module, step: int) -> None:
+        d = min(self.decay, (1 + step) / (10 + step))
+        for k, v in model.state_dict().items():
+            if v.dtype.is_floating_point:
+                self.shadow[k].mul_(d).add_(v.detach(), alpha=1 - d)
+            else:
+                self.shadow[k].copy_(v)
+
+    def swap(self, model: nn.Module) -> dict[str, torch.Tensor]:
+        """Load EMA weights into the model; returns the raw weights to restore."""
+        raw = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        model.load_state_dict(self.shadow)
+        return raw
+
+
+def split_dataset(dataset: Dataset, val_fraction: float, seed: int):
+    n = len(dataset)
+    n_val = int(round(n * val_fraction)) if n >= 2 else 0
+    if val_fraction > 0 and n >= 2:
+        n_val = max(1, n_val)
+    perm = np.random.default_rng(seed).permutation(n).tolist()
+    return Subset(dataset, perm[n_val:]), (Subset(dataset, perm[:n_val]) if n_val else None)
+
+
+def _loader(ds: Dataset, cfg: TrainConfig, shuffle: bool, seed: int) -> DataLoader:
+    g = torch.Generator().manual_seed(seed)
+    return DataLoader(ds, batch_size=min(cfg.batch_size, len(ds)), shuffle=shuffle,
+                      drop_last=shuffle, num_workers=cfg.num_workers, generator=g)
+
+
+def _forever(loader: DataLoader, seed: int, epoch0: int) -> Iterator[Any]:
+    """Endless batches; epoch e shuffles with seed (seed, e), so resume is reproducible."""
+    epoch = epoch0
+    while True:
+        loader.generator.manual_seed(seed * 1_000_003 + epoch)
+        for batch in loader:
+            yield batch
+        epoch += 1
+
+
+@torch.no_grad()
+def validation_loss(model: nn.Module, loader: DataLoader, normalizer: Normalizer,
+                    max_batches: int, seed: int = 1234) -> float:
+    """Mean loss over the first batches with a fixed generator (deterministic)."""
+    was_training = model.training
+    model.eval()
+    g = torch.Generator().manual_seed(seed)
+    losses = []
+    for i, batch in enumerate(loader):
+        if i >= max_batches:
+            break
+        loss, _ = model.compute_loss(normalizer.normalize_batch(batch), generator=g)
+        losses.append(float(loss))
+    model.train(was_training)
+    return float(np.mean(losses)) if losses else float("nan")
+
+
+def _writer(out_dir: Path, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except Exception as e:  # tensorboard not installed
+        warnings.warn(f"TensorBoard logging skipped: {e}")
+        return None
+    return SummaryWriter(str(out_dir / "tb"))
+
+
+def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | Path,
+          resume: bool = True, normalizer: Normalizer | None = None,
+          val_dataset: Dataset | None = None) -> dict[str, Any]:
+    """Train ``model`` (any policy with ``compute_loss``) and checkpoint into ``out_dir``.
+
+    Returns a summary dict: step, train_loss (mean of the last log window), val_loss,
+    checkpoint (path of the last one), history (list of logged dicts).
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    device = torch.device(cfg.device)
+    model.to(device).train()
+    train_ds, val_ds = (dataset, val_dataset) if val_dataset is not None else \
+        split_dataset(dataset, cfg.val_fraction, cfg.seed)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
+    ema = EMA(model, cfg.ema_decay) if cfg.ema_decay > 0 else None
+    step, history = 0, []
+
+    latest = ckpt.list_checkpoints(out_dir) if resume else []
+    if latest:
+        meta = ckpt.read_meta(latest[-1])
+        ckpt.check_compatible(meta, model.layout, cfg.robot, model.state_dim,
+                              where=f"resume checkpoint {latest[-1]}")
+        state = ckpt.load_train_state(latest[-1])
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        if ema is not None and state.get("ema") is not None:
+            ema.shadow = state["ema"]
+        step, history = int(state["step"]), list(state.get("history", []))
+        normalizer = ckpt.load(latest[-1]).normalizer
+    if normalizer is None:
+        normalizer = compute_stats(train_ds)
+    normalizer.require(("state", "actions"), {"state": model.state_dim,
+                                              "actions": model.action_dim})
+
+    loader = _loader(train_ds, cfg, True, cfg.seed)
+    val_loader = _loader(val_ds, cfg, False, cfg.seed) if val_ds is not None else None
+    batches = _forever(loader, cfg.seed, epoch0=step)
+    writer = _writer(out_dir, cfg.tensorboard)
+    bar = None
+    if cfg.progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=cfg.steps, initial=step, desc=f"train {model.kind}", leave=False)
+    window: list[float] = []
+    val_loss = float("nan")
+    last_path = latest[-1] if latest else None
+
+    def save(at_step: int) -> Path:
+        weights = ema.shadow if ema is not None else model.state_dict()
+        state = {"model": model.state_dict(), "optimizer": opt.state_dict(),
+                 "scheduler": sched.state_dict(), "step": at_step,
+                 "ema": ema.shadow if ema is not None else None, "history": history}
+        p = ckpt.save_checkpoint(out_dir / "checkpoints" / f"step_{at_step:08d}", model,
+                                 normalizer, cfg.robot, at_step, weights, state,
+                                 {"train_config": asdict(cfg)})
+        for old in ckpt.list_checkpoints(out_dir)[:-cfg.keep_checkpoints]:
+            shutil.rmtree(old, ignore_errors=True)
+        return p
+
+    while step < cfg.steps:
+        batch = normalizer.normalize_batch(next(batches))
+        loss, info = model.compute_loss(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = float(nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
+        opt.step()
+        sched.step()
+        if ema is not None:
+            ema.update(model, step)
+        step += 1
+        window.append(info["loss"])
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{info['loss']:.4f}")
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            rec = {"step": step, "loss": float(np.mean(window)), "grad_norm": grad_norm,
+                   "lr": sched.get_last_lr()[0],
+                   **{k: v for k, v in info.items() if k != "loss"}}
+            history.append(rec)
+            window = []
+            if writer is not None:
+                for k, v in rec.items():
+                    if k != "step":
+                        writer.add_scalar(f"train/{k}", v, step)
+        if val_loader is not None and (step % cfg.val_every == 0 or step == cfg.steps):
+            raw = ema.swap(model) if ema is not None else None
+            val_loss = validation_loss(model, val_loader, normalizer, cfg.val_batches)
+            if raw is not None:
+                model.load_state_dict(raw)
+            history.append({"step": step, "val_loss": val_loss})
+            if writer is not None:
+                writer.add_scalar("val/loss", val_loss, step)
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            last_path = save(step)
+    if bar is not None:
+        bar.close()
+    if writer is not None:
+        writer.close()
+    train_losses = [h["loss"] for h in history if "loss" in h]
+    return {"step": step, "train_loss": train_losses[-1] if train_losses else float("nan"),
+            "first_train_loss": train_losses[0] if train_losses else float("nan"),
+            "val_loss": val_loss, "checkpoint": str(last_path) if last_path else None,
+            "history": history, "normalizer": normalizer}

@@ -1,0 +1,98 @@
+"""Single-stage flow VLA: losses, prefix cache, determinism."""
+
+import torch
+
+from policies.backbone import Backbone
+from policies.configs import FlowVLAConfig
+from policies.flow import euler_integrate, flow_targets, masked_flow_loss, sample_time
+from policies.flow_vla import FlowVLA
+
+from policy_helpers import STATE_DIM, make_batch, make_obs, wake_zero_init
+
+
+def tiny_flow(layout, seed=0, wake=True):
+    torch.manual_seed(seed)
+    m = FlowVLA(FlowVLAConfig.tiny(), layout, STATE_DIM)
+    if wake:
+        wake_zero_init(m, seed)
+    return m.eval()
+
+
+def test_backbone_protocol(layout):
+    assert isinstance(tiny_flow(layout).backbone, Backbone)
+
+
+def test_flow_targets_convention():
+    a, eps = torch.randn(2, 4, 3), torch.randn(2, 4, 3)
+    x0, u = flow_targets(a, eps, torch.zeros(2))
+    x1, _ = flow_targets(a, eps, torch.ones(2))
+    assert torch.allclose(x0, eps) and torch.allclose(x1, a) and torch.allclose(u, a - eps)
+    # Euler integration of the exact velocity u goes from noise to data
+    out = euler_integrate(lambda x, t: u, eps, 10)
+    assert torch.allclose(out, a, atol=1e-5)
+
+
+def test_masked_loss_ignores_padded_steps_and_nothing_else():
+    g = torch.Generator().manual_seed(0)
+    v = torch.randn(2, 8, 5, generator=g, requires_grad=True)
+    u = torch.randn(2, 8, 5, generator=g)
+    mask = torch.ones(2, 8, dtype=torch.bool)
+    mask[1, 5:] = False
+    loss = masked_flow_loss(v, u, mask)
+    loss.backward()
+    nonzero = v.grad.abs() > 0
+    assert torch.equal(nonzero, mask[..., None].expand_as(nonzero))  # every valid entry counts
+    v2 = v.detach().clone()
+    v2[1, 5:] += 100.0
+    assert torch.allclose(masked_flow_loss(v2, u, mask), loss)
+    expected = ((v - u).pow(2)[mask]).mean()
+    assert torch.allclose(loss, expected)
+
+
+def test_time_distributions_in_range():
+    g = torch.Generator().manual_seed(0)
+    for dist in ("uniform", "beta"):
+        t = sample_time(4000, dist, g)
+        assert float(t.min()) > 0 and float(t.max()) < 1
+    # beta is skewed toward the noise end tau = 0
+    assert float(sample_time(4000, "beta", g).mean()) < 0.45
+
+
+def test_cached_prefix_sampling_equals_full_attention(layout):
+    m = tiny_flow(layout)
+    obs = make_obs()
+    a = m.sample_actions(obs, generator=torch.Generator().manual_seed(3))
+    b = m.sample_actions(obs, generator=torch.Generator().manual_seed(3), use_prefix_cache=False)
+    assert a.shape == (3, 16, 25)
+    assert torch.allclose(a, b, atol=1e-5, rtol=0)
+
+
+def test_prefix_cache_not_mutated_by_sampling(layout):
+    m = tiny_flow(layout)
+    obs = make_obs()
+    cache = m.encode_prefix(obs)
+    before = [k.clone() for k in cache.keys] + [v.clone() for v in cache.values]
+    m.sample_actions(obs, cache=cache, generator=torch.Generator().manual_seed(0))
+    after = list(cache.keys) + list(cache.values)
+    assert all(torch.equal(x, y) for x, y in zip(before, after))
+
+
+def test_seeded_sampling_deterministic(layout):
+    m = tiny_flow(layout)
+    obs = make_obs()
+    a = m.sample_actions(obs, generator=torch.Generator().manual_seed(7))
+    b = m.sample_actions(obs, generator=torch.Generator().manual_seed(7))
+    c = m.sample_actions(obs, generator=torch.Generator().manual_seed(8))
+    assert torch.equal(a, b) and not torch.allclose(a, c)
+
+
+def test_loss_uses_all_conditioning(layout):
+    m = tiny_flow(layout)
+    batch = make_batch(layout)
+    noise = torch.randn(3, 16, 25, generator=torch.Generator().manual_seed(0))
+    tau = torch.full((3,), 0.4)
+    base, _ = m.compute_loss(batch, noise=noise, tau=tau)
+    for key, change in (("image", lambda x: 255 - x), ("state", lambda x: x + 1.0),
+                        ("instruction", lambda x: ["put the toy in the box"] * 3)):
+        other = dict(batch, **{key: change(batch[key])})
+        assert not torch.allclose(m.compute_loss(other, noise=noise, tau=tau)[0], base), key
