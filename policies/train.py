@@ -22,7 +22,7 @@ from typing import Any, Iterator
 import numpy as np
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, Dataset, Subset
+from torch.utils.data import DataLoader, Dataset, Sampler, Subset
 
 from . import checkpoint as ckpt
 from .normalize import Normalizer, compute_stats
@@ -93,20 +93,20 @@ def split_dataset(dataset: Dataset, val_fraction: float, seed: int):
     return Subset(dataset, perm[n_val:]), (Subset(dataset, perm[:n_val]) if n_val else None)
 
 
-def _loader(ds: Dataset, cfg: TrainConfig, shuffle: bool, seed: int) -> DataLoader:
-    g = torch.Generator().manual_seed(seed)
-    return DataLoader(ds, batch_size=min(cfg.batch_size, len(ds)), shuffle=shuffle,
-                      drop_last=shuffle, num_workers=cfg.num_workers, generator=g)
+class StepBatchSampler(Sampler):
+    """Batch of step s = the first ``batch_size`` of a permutation seeded by (seed, s), so a
+    resumed run sees exactly the batches the uninterrupted run would have seen."""
 
+    def __init__(self, n: int, batch_size: int, seed: int, start: int, stop: int):
+        self.n, self.bs, self.seed, self.start, self.stop = n, min(batch_size, n), seed, start, stop
 
-def _forever(loader: DataLoader, seed: int, epoch0: int) -> Iterator[Any]:
-    """Endless batches; epoch e shuffles with seed (seed, e), so resume is reproducible."""
-    epoch = epoch0
-    while True:
-        loader.generator.manual_seed(seed * 1_000_003 + epoch)
-        for batch in loader:
-            yield batch
-        epoch += 1
+    def __iter__(self) -> Iterator[list[int]]:
+        for s in range(self.start, self.stop):
+            g = torch.Generator().manual_seed(self.seed * 1_000_003 + s)
+            yield torch.randperm(self.n, generator=g)[: self.bs].tolist()
+
+    def __len__(self) -> int:
+        return max(0, self.stop - self.start)
 
 
 @torch.no_grad()
@@ -170,14 +170,20 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
             ema.shadow = state["ema"]
         step, history = int(state["step"]), list(state.get("history", []))
         normalizer = ckpt.load(latest[-1]).normalizer
+        torch.set_rng_state(state["torch_rng"])
     if normalizer is None:
         normalizer = compute_stats(train_ds)
     normalizer.require(("state", "actions"), {"state": model.state_dim,
                                               "actions": model.action_dim})
 
-    loader = _loader(train_ds, cfg, True, cfg.seed)
-    val_loader = _loader(val_ds, cfg, False, cfg.seed) if val_ds is not None else None
-    batches = _forever(loader, cfg.seed, epoch0=step)
+    # loaders get their own generators: iterating one must not consume the global RNG
+    batches = iter(DataLoader(train_ds, num_workers=cfg.num_workers,
+                              generator=torch.Generator().manual_seed(cfg.seed), batch_sampler=
+                              StepBatchSampler(len(train_ds), cfg.batch_size, cfg.seed, step,
+                                               cfg.steps)))
+    val_loader = (DataLoader(val_ds, batch_size=cfg.batch_size, shuffle=False,
+                             generator=torch.Generator().manual_seed(cfg.seed))
+                  if val_ds is not None else None)
     writer = _writer(out_dir, cfg.tensorboard)
     bar = None
     if cfg.progress:
@@ -191,7 +197,8 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
         weights = ema.shadow if ema is not None else model.state_dict()
         state = {"model": model.state_dict(), "optimizer": opt.state_dict(),
                  "scheduler": sched.state_dict(), "step": at_step,
-                 "ema": ema.shadow if ema is not None else None, "history": history}
+                 "ema": ema.shadow if ema is not None else None, "history": history,
+                 "torch_rng": torch.get_rng_state()}
         p = ckpt.save_checkpoint(out_dir / "checkpoints" / f"step_{at_step:08d}", model,
                                  normalizer, cfg.robot, at_step, weights, state,
                                  {"train_config": asdict(cfg)})

@@ -1,0 +1,119 @@
+"""Checkpoint round trip; mismatched and corrupt checkpoints are refused."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from policies import checkpoint as ckpt
+from policies.factory import build_policy
+from policies.layout import ActionLayout
+from policies.normalize import FeatureStats, Normalizer, compute_stats
+from policies.runtime import LoadedPolicy
+from policies.synthetic import SyntheticChunkDataset
+
+from policy_helpers import STATE_DIM, make_obs, wake_zero_init
+
+
+def stats(layout):
+    ds = SyntheticChunkDataset(layout, STATE_DIM, horizon=16, size=8)
+    return compute_stats(ds)
+
+
+@pytest.fixture
+def saved(layout, tmp_path):
+    torch.manual_seed(0)
+    model = build_policy("haf", layout, STATE_DIM, "tiny")
+    wake_zero_init(model)
+    path = ckpt.save_checkpoint(tmp_path / "run" / "checkpoints" / "step_00000001", model,
+                                stats(layout), "talos", step=1)
+    return model, path
+
+
+def test_round_trip(layout, saved):
+    model, path = saved
+    loaded = ckpt.load(path.parent.parent, expect_layout=layout, expect_robot="talos",
+                       expect_state_dim=STATE_DIM)
+    assert loaded.meta["model_kind"] == "haf" and loaded.meta["step"] == 1
+    assert "git_commit" in loaded.meta
+    for (k, a), b in zip(model.state_dict().items(), loaded.model.state_dict().values()):
+        assert torch.equal(a, b), k
+    obs = make_obs()
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    assert torch.equal(model.eval().sample_actions(obs, generator=g()),
+                       loaded.model.sample_actions(obs, generator=g()))
+
+
+@pytest.mark.parametrize("kind", ["flow", "act", "haf-armfirst"])
+def test_round_trip_kinds(layout, tmp_path, kind):
+    model = build_policy(kind, layout, STATE_DIM, "tiny")
+    ckpt.save_checkpoint(tmp_path / "c", model, stats(layout), "talos")
+    assert ckpt.load(tmp_path / "c").model.kind == kind
+
+
+def test_mismatched_robot_layout_state_refused(layout, saved):
+    _, path = saved
+    with pytest.raises(ckpt.CheckpointMismatch, match="robot"):
+        ckpt.load(path, expect_robot="g1")
+    other = ActionLayout.from_sizes({"move": 5, "head": 0, "waist": 3, "manip": 14})
+    with pytest.raises(ckpt.CheckpointMismatch, match="action layout"):
+        ckpt.load(path, expect_layout=other)
+    with pytest.raises(ckpt.CheckpointMismatch, match="state_dim"):
+        ckpt.load(path, expect_state_dim=STATE_DIM + 1)
+
+
+def test_corrupt_files_refused(saved):
+    _, path = saved
+    weights = path / ckpt.WEIGHTS
+    data = weights.read_bytes()
+    weights.write_bytes(data[: len(data) // 2])  # truncated
+    with pytest.raises(ckpt.CheckpointError, match="corrupt or truncated"):
+        ckpt.load(path)
+    weights.write_bytes(data)
+    ckpt.load(path)  # intact again
+    (path / ckpt.CONFIG).write_text("{not json")
+    with pytest.raises(ckpt.CheckpointError, match="corrupt"):
+        ckpt.load(path)
+
+
+def test_checksum_valid_but_wrong_weights_refused(layout, saved, tmp_path):
+    """A file swapped in with a matching checksum but other shapes is still refused."""
+    _, path = saved
+    other = build_policy("haf", layout, STATE_DIM, "tiny", width=48, heads=2)
+    p2 = ckpt.save_checkpoint(tmp_path / "other", other, stats(layout), "talos")
+    meta = json.loads((path / ckpt.CONFIG).read_text())
+    (path / ckpt.WEIGHTS).write_bytes((p2 / ckpt.WEIGHTS).read_bytes())
+    meta["sha256"][ckpt.WEIGHTS] = json.loads((p2 / ckpt.CONFIG).read_text()
+                                              )["sha256"][ckpt.WEIGHTS]
+    (path / ckpt.CONFIG).write_text(json.dumps(meta))
+    with pytest.raises(ckpt.CheckpointError, match="do not fit"):
+        ckpt.load(path)
+
+
+def test_normalizer_fails_loudly(layout):
+    norm = stats(layout)
+    with pytest.raises(KeyError, match="no normalization statistics"):
+        norm.normalize("velocity", np.zeros(3))
+    with pytest.raises(ValueError, match="last dimension"):
+        norm.normalize("actions", np.zeros((2, 7)))
+    with pytest.raises(KeyError, match="missing"):
+        Normalizer.from_dict({"stats": {"state": norm.stats["state"].to_dict()}},
+                             required=("state", "actions"))
+    x = torch.randn(4, 16, layout.dim)
+    assert torch.allclose(norm.unnormalize("actions", norm.normalize("actions", x)), x,
+                          atol=1e-5)
+    q = Normalizer({"a": FeatureStats.from_samples(np.random.default_rng(0).normal(
+        size=(500, 3)))}, {"a": "quantile"})
+    y = q.normalize("a", np.array([q.stats["a"].q99]))
+    assert np.allclose(y, 1.0, atol=1e-6)
+
+
+def test_loaded_policy_raw_units(layout, saved):
+    _, path = saved
+    pol = LoadedPolicy(path, expect_layout=layout, expect_robot="talos")
+    obs = make_obs(1)
+    chunk = pol.predict_chunk(obs["image"][0].numpy(), obs["state"][0].numpy(),
+                              obs["instruction"][0])
+    assert chunk.shape == (16, layout.dim) and np.isfinite(chunk).all()
+    assert pol.last_latency_s > 0

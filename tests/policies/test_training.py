@@ -1,0 +1,61 @@
+"""Every policy kind overfits a tiny synthetic dataset; resume continues a run."""
+
+import shutil
+from dataclasses import replace
+
+import pytest
+import torch
+
+from policies.factory import build_policy
+from policies.synthetic import SyntheticChunkDataset
+from policies.train import TrainConfig, lr_factor, train
+
+from policy_helpers import STATE_DIM
+
+FAST = TrainConfig(steps=200, batch_size=8, lr=3e-3, warmup_steps=20, log_every=25,
+                   val_every=100, checkpoint_every=1000, ema_decay=0.99, progress=False,
+                   tensorboard=False, robot="test-bot")
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    from policies.layout import ActionLayout
+    layout = ActionLayout.from_sizes({"move": 5, "head": 2, "waist": 2, "manip": 16})
+    return SyntheticChunkDataset(layout, STATE_DIM, horizon=16, size=16)
+
+
+@pytest.mark.parametrize("kind", ["flow", "haf", "haf-alljoint", "haf-armfirst", "act"])
+def test_overfits_tiny_dataset(kind, dataset, tmp_path):
+    torch.manual_seed(0)
+    model = build_policy(kind, dataset.layout, STATE_DIM, "tiny")
+    out = train(model, dataset, FAST, tmp_path)
+    assert out["step"] == FAST.steps
+    assert out["train_loss"] < out["first_train_loss"] / 3, out["history"]
+    assert out["checkpoint"] is not None
+
+
+def test_resume_continues_from_last_checkpoint(dataset, tmp_path):
+    """Resuming from the step-10 checkpoint of a 20-step run reproduces that run."""
+    cfg = replace(FAST, steps=20, checkpoint_every=10, tensorboard=True)
+    torch.manual_seed(0)
+    m1 = build_policy("flow", dataset.layout, STATE_DIM, "tiny")
+    full = train(m1, dataset, cfg, tmp_path / "a")
+    (tmp_path / "b" / "checkpoints").mkdir(parents=True)
+    shutil.copytree(tmp_path / "a" / "checkpoints" / "step_00000010",
+                    tmp_path / "b" / "checkpoints" / "step_00000010")
+    torch.manual_seed(1)  # resume must not depend on the fresh model's init
+    m2 = build_policy("flow", dataset.layout, STATE_DIM, "tiny")
+    resumed = train(m2, dataset, cfg, tmp_path / "b")
+    assert resumed["step"] == 20
+    for (k, a), b in zip(m1.state_dict().items(), m2.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-6), k
+    assert resumed["val_loss"] == pytest.approx(full["val_loss"], rel=1e-5)
+    assert any((tmp_path / "a" / "tb").iterdir())
+
+
+def test_lr_schedule_warmup_then_cosine():
+    cfg = TrainConfig(steps=100, warmup_steps=10, min_lr_ratio=0.1)
+    assert lr_factor(0, cfg) == pytest.approx(0.1)
+    assert lr_factor(9, cfg) == pytest.approx(1.0)
+    assert lr_factor(100, cfg) == pytest.approx(0.1)
+    assert lr_factor(55, cfg) == pytest.approx(0.55)
