@@ -48,6 +48,12 @@ class CommandLayout:
             nominal.append(float(np.clip(nom, lo, hi)))
         return cls(spec, [c.name for c in spec.channels], np.array(low), np.array(high), np.array(nominal))
 
+    @classmethod
+    def for_robot(cls, robot) -> "CommandLayout":
+        """Layout for a controllers.model.RobotModel, joint channels limited by its URDF limits."""
+        limits = {j.name: (robot.q_min[k], robot.q_max[k]) for k, j in enumerate(robot.joints)}
+        return cls.from_spec(robot.spec, limits)
+
     @property
     def dim(self) -> int:
         return len(self.names)

@@ -21,16 +21,17 @@ from .wbqp import QpReferences, QpResult, QpWeights, WholeBodyQP
 class ReferenceSmoother:
     """Critically damped second-order filter with a velocity cap: smooth (x, v, a) toward targets."""
 
-    def __init__(self, x0: np.ndarray, omega: float, v_max: np.ndarray):
+    def __init__(self, x0: np.ndarray, omega: float, v_max: np.ndarray, a_max: np.ndarray | float = np.inf):
         self.x = np.array(x0, dtype=float)
         self.v = np.zeros_like(self.x)
         self.a = np.zeros_like(self.x)
         self.omega = omega
         self.v_max = np.broadcast_to(v_max, self.x.shape).astype(float)
+        self.a_max = np.broadcast_to(a_max, self.x.shape).astype(float)
 
     def step(self, target: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         w = self.omega
-        a = w * w * (target - self.x) - 2.0 * w * self.v
+        a = np.clip(w * w * (target - self.x) - 2.0 * w * self.v, -self.a_max, self.a_max)
         v = np.clip(self.v + a * dt, -self.v_max, self.v_max)
         self.a = (v - self.v) / dt
         self.x = self.x + 0.5 * (self.v + v) * dt
@@ -42,7 +43,8 @@ class ReferenceSmoother:
 class ControllerConfig:
     dt: float = 0.002                 # QP period (500 Hz)
     smoothing_omega: float = 30.0     # rad/s, command smoother bandwidth
-    joint_speed_fraction: float = 0.5  # smoothed references move at most this fraction of v_max
+    joint_speed_fraction: float = 0.9  # smoothed references move at most this fraction of v_max
+    joint_acc_max: float = 10.0       # rad/s^2, acceleration cap of the smoothed joint references
     weights: QpWeights | None = None
 
 
@@ -104,7 +106,8 @@ class WholeBodyController:
     def reset(self, q: np.ndarray) -> None:
         """Start the reference smoothers at the measured configuration."""
         c = self.config
-        self.joint_smoother = ReferenceSmoother(q[7:], c.smoothing_omega, c.joint_speed_fraction * self.robot.v_max)
+        self.joint_smoother = ReferenceSmoother(q[7:], c.smoothing_omega, c.joint_speed_fraction * self.robot.v_max,
+                                                c.joint_acc_max)
         self.height_smoother = ReferenceSmoother(np.zeros(1), c.smoothing_omega / 3.0, np.array([0.15]))
 
     def joint_targets(self, cmd: np.ndarray) -> np.ndarray:

@@ -90,8 +90,8 @@ class QpResult:
 class WholeBodyQP:
     """Set up once for a robot; `solve(q, v, refs)` gives torques every control tick."""
 
-    def __init__(self, robot: RobotModel, weights: QpWeights | None = None, *, eps: float = 1e-5,
-                 max_iter: int = 400):
+    def __init__(self, robot: RobotModel, weights: QpWeights | None = None, *, eps: float = 1e-4,
+                 max_iter: int = 4000):
         self.robot = robot
         self.w = weights or QpWeights()
         spec = robot.spec

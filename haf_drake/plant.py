@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.geometry import Box, HalfSpace, ProximityProperties, SceneGraph
+from pydrake.geometry import Box, ProximityProperties, SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
@@ -47,10 +47,10 @@ def add_ground(plant: MultibodyPlant, config: PlantConfig) -> None:
     props.AddProperty("material", "coulomb_friction", friction)
     props.AddProperty("material", "point_contact_stiffness", config.ground_stiffness)
     props.AddProperty("material", "hunt_crossley_dissipation", 0.01)
-    X_WG = RigidTransform()
-    plant.RegisterCollisionGeometry(plant.world_body(), X_WG, HalfSpace(), "ground_collision", props)
-    plant.RegisterVisualGeometry(plant.world_body(), RigidTransform([0, 0, -0.005]),
-                                 Box(20.0, 20.0, 0.01),
+    # A thick box rather than a half space: same contact, and no deformable-contact warning.
+    X_WG = RigidTransform([0.0, 0.0, -0.5])
+    plant.RegisterCollisionGeometry(plant.world_body(), X_WG, Box(40.0, 40.0, 1.0), "ground_collision", props)
+    plant.RegisterVisualGeometry(plant.world_body(), RigidTransform([0, 0, -0.005]), Box(40.0, 40.0, 0.01),
                                  "ground_visual", np.array([0.82, 0.82, 0.78, 1.0]))
 
 

@@ -1,0 +1,120 @@
+"""Benchmarks of the hot paths, each with a baseline measured side by side in the same run."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from .plant import PlantConfig
+
+
+def _stats(samples_s: list[float]) -> dict:
+    a = np.asarray(samples_s) * 1e6
+    return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99)), "n": int(len(a))}
+
+
+def bench_wbc(robot_name: str = "talos", ticks: int = 2000, seed: int = 0) -> dict:
+    """QP tick (model update, assembly, OSQP solve) vs Pinocchio's computeAllTerms, same states."""
+    from controllers.controller import WholeBodyController
+    from controllers.model import RobotModel
+
+    from .robots import load_robot_spec
+    from controllers.command import CommandLayout
+
+    from .urdf_prep import prepare_urdf
+
+    spec = load_robot_spec(robot_name)
+    robot = RobotModel(prepare_urdf(spec), spec)
+    layout = CommandLayout.for_robot(robot)
+    controller = WholeBodyController(robot, layout)
+    rng = np.random.default_rng(seed)
+    # A standing trajectory-like sequence of states: nominal posture with small wobbles.
+    states = []
+    for k in range(ticks):
+        q = robot.q_nominal.copy()
+        q[7:] += 0.02 * np.sin(0.01 * k + np.arange(robot.na))
+        v = 0.05 * rng.standard_normal(robot.nv)
+        states.append((q, v))
+    cmd = layout.nominal.copy()
+    for q, v in states[:100]:  # warm up
+        controller.step(q, v, cmd)
+    tick, model, assembly, solve, cat = [], [], [], [], []
+    for q, v in states:
+        t0 = time.perf_counter()
+        controller.step(q, v, cmd)
+        tick.append(time.perf_counter() - t0)
+        r = controller.last_result
+        model.append(r.t_model_us * 1e-6)
+        assembly.append(r.t_assembly_us * 1e-6)
+        solve.append(r.t_solve_us * 1e-6)
+        t1 = time.perf_counter()
+        pin.computeAllTerms(robot.model, robot.data, q, v)
+        cat.append(time.perf_counter() - t1)
+    out = {
+        "robot": robot_name, "qp_variables": controller.qp.n, "qp_constraints": controller.qp.m,
+        "tick": _stats(tick), "model_update": _stats(model), "qp_assembly": _stats(assembly),
+        "osqp_solve": _stats(solve), "pinocchio_computeAllTerms": _stats(cat),
+        "failures": controller.qp.failures,
+    }
+    out["ratio_tick_to_computeAllTerms"] = out["tick"]["median_us"] / out["pinocchio_computeAllTerms"]["median_us"]
+    return out
+
+
+def _pd_held_rtf(robot_name: str, duration: float, config: PlantConfig) -> dict:
+    """The same plant standing on Drake's implicit joint PD (no whole-body controller)."""
+    from pydrake.multibody.tree import PdControllerGains
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from .plant import add_robot_plant, finalize_robot_plant, nominal_state
+    from .robots import load_robot_spec
+
+    builder = DiagramBuilder()
+    handles = add_robot_plant(builder, load_robot_spec(robot_name), config, finalize=False)
+    plant = handles.plant
+    for idx in plant.GetJointActuatorIndices(handles.instance):
+        act = plant.get_mutable_joint_actuator(idx)
+        kp = 2000.0 if act.joint().name().startswith("leg_") else 300.0
+        act.set_controller_gains(PdControllerGains(p=kp, d=0.05 * kp))
+    finalize_robot_plant(handles)
+    x0 = nominal_state(handles)
+    nq = plant.num_positions(handles.instance)
+    # Desired state: actuated joints at nominal, zero velocity (in actuator order).
+    q0, _ = x0[:nq], x0[nq:]
+    desired = []
+    for idx in plant.GetJointActuatorIndices(handles.instance):
+        j = plant.get_joint_actuator(idx).joint()
+        desired.append(q0[j.position_start()])
+    desired = np.concatenate([desired, np.zeros(len(desired))])
+    src = builder.AddSystem(ConstantVectorSource(desired))
+    builder.Connect(src.get_output_port(), plant.get_desired_state_input_port(handles.instance))
+    zero = builder.AddSystem(ConstantVectorSource(np.zeros(plant.num_actuators())))
+    builder.Connect(zero.get_output_port(), plant.get_actuation_input_port(handles.instance))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(ctx), handles.instance, x0)
+    sim.Initialize()
+    t0 = time.perf_counter()
+    sim.AdvanceTo(duration)
+    wall = time.perf_counter() - t0
+    z = plant.GetPositions(plant.GetMyContextFromRoot(ctx), handles.instance)[handles.state_map.base_q0 + 6]
+    return {"rtf": duration / wall, "wall_time_s": wall, "pelvis_z_end_m": float(z)}
+
+
+def bench_sim(robot_name: str = "talos", duration: float = 5.0) -> dict:
+    """Real-time factor of closed-loop standing next to the same plant held by Drake's joint PD."""
+    from .sim import run_scenario
+    from .scenario import Scenario
+
+    config = PlantConfig()
+    pd = _pd_held_rtf(robot_name, duration, config)
+    results, _ = run_scenario(Scenario(name="stand_bench", robot=robot_name, duration=duration))
+    closed = {"rtf": results["rtf"], "wall_time_s": results["wall_time_s"], "fell": results["fell"],
+              "qp_median_us": results["qp"].get("median_us")}
+    return {"robot": robot_name, "sim_duration_s": duration, "time_step_s": config.time_step,
+            "closed_loop_standing": closed, "drake_joint_pd_standing": pd,
+            "ratio_closed_loop_to_pd_rtf": closed["rtf"] / pd["rtf"]}

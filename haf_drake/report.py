@@ -1,0 +1,75 @@
+"""Results as JSON files and as readable tables."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_json(path: str | Path | None, data: dict) -> None:
+    if not path:
+        return
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(_clean(data), indent=2) + "\n")
+    tmp.replace(path)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool) or value is None:
+        return str(value)
+    if isinstance(value, float):
+        if value == 0:
+            return "0"
+        return f"{value:.4g}" if abs(value) < 1e4 else f"{value:.0f}"
+    return str(value)
+
+
+def flat_table(data: dict, prefix: str = "") -> list[tuple[str, str]]:
+    rows = []
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            rows += flat_table(value, name + ".")
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            rows.append((name, f"{len(value)} entries"))
+        else:
+            rows.append((name, _fmt(value)))
+    return rows
+
+
+def print_table(data: dict, title: str | None = None) -> None:
+    rows = flat_table(data)
+    width = max((len(k) for k, _ in rows), default=0)
+    if title:
+        print(title)
+        print("-" * max(len(title), width + 12))
+    for key, value in rows:
+        print(f"{key:<{width}}  {value}")
+
+
+def print_rows(rows: list[dict], columns: list[str], title: str | None = None) -> None:
+    """A column table (one row per dict)."""
+    cells = [[_fmt(r.get(c)) for c in columns] for r in rows]
+    widths = [max(len(c), *(len(row[i]) for row in cells)) if cells else len(c) for i, c in enumerate(columns)]
+    if title:
+        print(title)
+    print("  ".join(c.ljust(w) for c, w in zip(columns, widths)))
+    print("  ".join("-" * w for w in widths))
+    for row in cells:
+        print("  ".join(v.ljust(w) for v, w in zip(row, widths)))

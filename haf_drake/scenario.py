@@ -1,0 +1,182 @@
+"""Scenarios: YAML files under models/scenarios/ describing a scripted simulation study.
+
+A scenario names the robot, the duration, a command script (per-channel steps, ramps and
+sinusoids on top of the nominal command) and external pushes on a body.
+
+    name: stand_push
+    robot: talos
+    duration: 10.0
+    commands:
+      - {channel: head.pan, kind: step, t: 1.0, value: 0.4}
+      - {channel: move.pelvis_height, kind: ramp, t: 2.0, until: 4.0, value: -0.10}
+      - {channel: waist.yaw, kind: sine, t: 5.0, until: 9.0, amplitude: 0.3, frequency: 0.2}
+    pushes:
+      - {t: 2.0, duration: 0.2, force: [50, 0, 0]}          # N, world frame, on the pelvis
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from controllers.command import CommandLayout
+from controllers.robot_spec import SpecError
+
+from .paths import SCENARIOS_DIR
+
+SEGMENT_KINDS = ("step", "ramp", "sine")
+
+
+@dataclass(frozen=True)
+class Segment:
+    channel: str            # "<group>.<name>"
+    kind: str
+    t: float
+    value: float = 0.0      # step / ramp: the new value; sine: ignored
+    until: float | None = None
+    amplitude: float = 0.0
+    frequency: float = 0.0
+
+
+@dataclass(frozen=True)
+class Push:
+    t: float
+    duration: float
+    force: tuple[float, float, float]
+    body: str | None = None  # default: the robot's base body
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    robot: str = "talos"
+    duration: float = 5.0
+    settle_s: float = 1.0    # tracking is scored from this long after each step or ramp
+    time_step: float = 0.001
+    segments: tuple[Segment, ...] = ()
+    pushes: tuple[Push, ...] = ()
+    description: str = ""
+    source: str = field(default="", compare=False)
+
+
+def _num(entry: dict, key: str, where: str, default=None) -> float:
+    if key not in entry:
+        if default is None:
+            raise SpecError(f"{where}: missing field '{key}'")
+        return default
+    value = entry[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise SpecError(f"{where}.{key}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def parse_scenario(data: dict, source: str) -> Scenario:
+    if not isinstance(data, dict):
+        raise SpecError(f"{source}: a scenario file must hold a mapping")
+    known = {"name", "robot", "duration", "settle_s", "time_step", "commands", "pushes", "description"}
+    unknown = set(data) - known
+    if unknown:
+        raise SpecError(f"{source}: unknown field(s) {sorted(unknown)}; valid fields: {sorted(known)}")
+    if "name" not in data:
+        raise SpecError(f"{source}: missing field 'name'")
+    segments = []
+    commands = data.get("commands", []) or []
+    if not isinstance(commands, list):
+        raise SpecError(f"{source}: commands must be a list")
+    for k, entry in enumerate(commands):
+        where = f"{source}: commands[{k}]"
+        if not isinstance(entry, dict):
+            raise SpecError(f"{where}: expected a mapping")
+        kind = entry.get("kind")
+        if kind not in SEGMENT_KINDS:
+            raise SpecError(f"{where}.kind: {kind!r} is not one of {SEGMENT_KINDS}")
+        channel = entry.get("channel")
+        if not isinstance(channel, str) or "." not in channel:
+            raise SpecError(f"{where}.channel: expected '<group>.<name>', got {channel!r}")
+        until = None if "until" not in entry else _num(entry, "until", where)
+        if kind in ("ramp", "sine") and until is None:
+            raise SpecError(f"{where}: a {kind} needs 'until'")
+        segments.append(Segment(
+            channel=channel, kind=kind, t=_num(entry, "t", where), until=until,
+            value=_num(entry, "value", where, 0.0 if kind == "sine" else None),
+            amplitude=_num(entry, "amplitude", where, 0.0), frequency=_num(entry, "frequency", where, 0.0),
+        ))
+    pushes = []
+    for k, entry in enumerate(data.get("pushes", []) or []):
+        where = f"{source}: pushes[{k}]"
+        if not isinstance(entry, dict):
+            raise SpecError(f"{where}: expected a mapping")
+        force = entry.get("force")
+        if not (isinstance(force, list) and len(force) == 3 and all(isinstance(f, (int, float)) for f in force)):
+            raise SpecError(f"{where}.force: expected [fx, fy, fz] in newtons, got {force!r}")
+        pushes.append(Push(t=_num(entry, "t", where), duration=_num(entry, "duration", where),
+                           force=tuple(float(f) for f in force), body=entry.get("body")))
+    return Scenario(
+        name=str(data["name"]), robot=str(data.get("robot", "talos")),
+        duration=_num(data, "duration", source, 5.0), settle_s=_num(data, "settle_s", source, 1.0),
+        time_step=_num(data, "time_step", source, 0.001),
+        segments=tuple(segments), pushes=tuple(pushes), description=str(data.get("description", "")),
+        source=source,
+    )
+
+
+def available_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIOS_DIR.glob("*.yaml"))
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """Load by name (models/scenarios/NAME.yaml) or by path; unknown names list the valid ones."""
+    path = Path(name_or_path)
+    if path.suffix not in (".yaml", ".yml"):
+        path = SCENARIOS_DIR / f"{name_or_path}.yaml"
+        if not path.exists():
+            raise ValueError(f"unknown scenario {name_or_path!r}; valid scenarios: {', '.join(available_scenarios())}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise SpecError(f"{path}: not valid YAML ({err})") from err
+    return parse_scenario(data, str(path))
+
+
+class CommandScript:
+    """The scripted command as a function of time: nominal values with the segments applied."""
+
+    def __init__(self, scenario: Scenario, layout: CommandLayout):
+        self.layout = layout
+        index = {f"{c.group}.{c.name}": i for i, c in enumerate(layout.spec.channels)}
+        self.segments = []
+        for seg in sorted(scenario.segments, key=lambda s: s.t):
+            if seg.channel not in index:
+                raise SpecError(f"{scenario.source}: unknown command channel {seg.channel!r}; "
+                                f"valid channels: {', '.join(index)}")
+            self.segments.append((index[seg.channel], seg))
+
+    def __call__(self, t: float) -> np.ndarray:
+        cmd = self.layout.nominal.copy()
+        for i, seg in self.segments:
+            if t < seg.t:
+                continue
+            if seg.kind == "step":
+                cmd[i] = seg.value
+            elif seg.kind == "ramp":
+                s = min(1.0, (t - seg.t) / max(seg.until - seg.t, 1e-9))
+                cmd[i] = cmd[i] + s * (seg.value - cmd[i]) if s < 1.0 else seg.value
+            elif seg.kind == "sine" and t < seg.until:
+                cmd[i] = cmd[i] + seg.amplitude * np.sin(2 * np.pi * seg.frequency * (t - seg.t))
+        return cmd
+
+    def settled(self, t: np.ndarray, settle_s: float) -> np.ndarray:
+        """Per channel, whether each time is at least settle_s after the last step or ramp end."""
+        ok = np.ones((len(t), self.layout.dim), bool)
+        for i, seg in self.segments:
+            if seg.kind == "step":
+                ok[:, i] &= ~((t >= seg.t) & (t < seg.t + settle_s))
+            elif seg.kind == "ramp":
+                ok[:, i] &= ~((t >= seg.t) & (t < seg.until + settle_s))
+            elif seg.kind == "sine":
+                ok[:, i] &= ~((t >= seg.until) & (t < seg.until + settle_s))
+        ok[t < settle_s] = False
+        return ok

@@ -1,0 +1,256 @@
+"""Closed-loop simulation studies: build the diagram for a scenario, run it, score it."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
+from pydrake.systems.primitives import VectorLogSink
+
+from controllers.command import CommandLayout
+from controllers.controller import ControllerConfig, WholeBodyController
+
+from .plant import PlantConfig, RobotHandles, add_robot_plant, nominal_state
+from .robots import load_robot_spec
+from .scenario import CommandScript, Scenario, load_scenario
+from .sources import PushSource, ScriptedCommandSource
+from .viz import MeshcatSession
+from .wbc_system import WholeBodyControllerSystem
+
+LOG_PERIOD = 1.0 / 128.0
+FALL_HEIGHT_DROP = 0.35      # m below the nominal pelvis height
+FALL_TILT = 0.8              # rad of pelvis tilt
+
+
+@dataclass
+class SimBundle:
+    """Everything a study needs from a built closed-loop diagram."""
+
+    diagram: Diagram
+    handles: RobotHandles
+    controller: WholeBodyController
+    wbc_system: WholeBodyControllerSystem
+    layout: CommandLayout
+    state_log: VectorLogSink
+    command_log: VectorLogSink
+    meshcat: MeshcatSession | None = None
+    camera: object | None = None
+    extras: dict = field(default_factory=dict)
+
+
+def build_closed_loop(spec_name: str, command_system, *, plant_config: PlantConfig | None = None,
+                      pushes=(), meshcat: MeshcatSession | None = None, camera: bool = False,
+                      controller_config: ControllerConfig | None = None) -> SimBundle:
+    """Robot + ground + whole-body controller fed by `command_system(layout)` (a LeafSystem factory)."""
+    builder = DiagramBuilder()
+    spec = load_robot_spec(spec_name)
+    handles = add_robot_plant(builder, spec, plant_config)
+    layout = CommandLayout.for_robot(handles.robot)
+    controller = WholeBodyController(handles.robot, layout, controller_config)
+    wbc = builder.AddSystem(WholeBodyControllerSystem(controller, handles.state_map, controller.config.dt))
+    plant = handles.plant
+    builder.Connect(plant.get_state_output_port(handles.instance), wbc.state_port)
+    builder.Connect(wbc.get_output_port(), plant.get_actuation_input_port(handles.instance))
+    source = builder.AddSystem(command_system(layout))
+    builder.Connect(source.get_output_port(0), wbc.command_port)
+    if pushes:
+        push = builder.AddSystem(PushSource(plant, tuple(pushes), spec.base_body))
+        builder.Connect(push.get_output_port(), plant.get_applied_spatial_force_input_port())
+    state_log = builder.AddSystem(VectorLogSink(plant.get_state_output_port(handles.instance).size(), LOG_PERIOD))
+    builder.Connect(plant.get_state_output_port(handles.instance), state_log.get_input_port())
+    command_log = builder.AddSystem(VectorLogSink(layout.dim, LOG_PERIOD))
+    builder.Connect(source.get_output_port(0), command_log.get_input_port())
+    sensor = None
+    if camera:
+        from .camera import add_head_camera
+
+        sensor = add_head_camera(builder, handles)
+    if meshcat is not None:
+        meshcat.add_to_builder(builder, handles.scene_graph)
+    diagram = builder.Build()
+    return SimBundle(diagram, handles, controller, wbc, layout, state_log, command_log, meshcat, sensor)
+
+
+def initial_state(handles: RobotHandles, seed: int, jitter: float = 0.02) -> np.ndarray:
+    """Nominal standing state; `seed` jitters the upper-body joints by up to `jitter` rad."""
+    robot = handles.robot
+    q = robot.q_nominal.copy()
+    rng = np.random.default_rng(seed)
+    upper = [k for k, j in enumerate(robot.joints) if not j.name.startswith("leg_")]
+    for k in upper:
+        q[robot.joints[k].idx_q] += rng.uniform(-jitter, jitter)
+    q[7:] = np.clip(q[7:], robot.q_min, robot.q_max)
+    return handles.state_map.pin_to_drake(q, np.zeros(robot.nv))
+
+
+def fall_monitor(bundle: SimBundle, info: dict):
+    handles = bundle.handles
+    plant, smap = handles.plant, handles.state_map
+    z_nominal = bundle.controller.pelvis_z_nominal
+
+    def monitor(root_context):
+        x = plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(root_context), handles.instance)
+        qw, qx, qy, qz = x[smap.base_q0:smap.base_q0 + 4]
+        z = x[smap.base_q0 + 6]
+        up_z = 1.0 - 2.0 * (qx * qx + qy * qy)          # z component of the pelvis z axis
+        if z < z_nominal - FALL_HEIGHT_DROP or np.arccos(np.clip(up_z, -1, 1)) > FALL_TILT \
+                or not np.all(np.isfinite(x)):
+            info["fell"] = True
+            info["fall_time_s"] = root_context.get_time()
+            return EventStatus.ReachedTermination(plant, "the robot fell")
+        return EventStatus.Succeeded()
+
+    return monitor
+
+
+def simulate(bundle: SimBundle, x0: np.ndarray, duration: float, *, realtime: bool = False,
+             progress: bool = False) -> dict:
+    """Run the diagram from x0; returns fell / timing info (logs stay in the bundle)."""
+    simulator = Simulator(bundle.diagram)
+    context = simulator.get_mutable_context()
+    plant = bundle.handles.plant
+    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context), bundle.handles.instance, x0)
+    info = {"fell": False}
+    simulator.set_monitor(fall_monitor(bundle, info))
+    if realtime:
+        simulator.set_target_realtime_rate(1.0)
+    simulator.Initialize()
+    if bundle.meshcat is not None:
+        bundle.meshcat.start(bundle.diagram, context)
+    wall0 = time.perf_counter()
+    steps = max(1, int(np.ceil(duration / 0.25)))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=steps, desc="sim", unit="0.25 s", leave=False)
+    for k in range(steps):
+        status = simulator.AdvanceTo(min(duration, (k + 1) * 0.25))
+        if bar:
+            bar.update(1)
+        if status.reason() == status.ReturnReason.kReachedTerminationCondition:
+            break
+    if bar:
+        bar.close()
+    wall = time.perf_counter() - wall0
+    if bundle.meshcat is not None:
+        bundle.meshcat.stop()
+    info["sim_time_s"] = context.get_time()
+    info["wall_time_s"] = wall
+    info["rtf"] = context.get_time() / wall if wall > 0 else float("nan")
+    info["context"] = context
+    info["simulator"] = simulator
+    return info
+
+
+def qp_stats(wbc: WholeBodyControllerSystem, controller: WholeBodyController) -> dict:
+    ticks = np.array([t[1:5] for t in wbc.tick_log]) if wbc.tick_log else np.zeros((0, 4))
+    out = {"ticks": int(len(ticks)), "failures": int(controller.qp.failures)}
+    if len(ticks):
+        out.update(median_us=float(np.median(ticks[:, 0])), p99_us=float(np.percentile(ticks[:, 0], 99)),
+                   model_median_us=float(np.median(ticks[:, 1])), assembly_median_us=float(np.median(ticks[:, 2])),
+                   solve_median_us=float(np.median(ticks[:, 3])))
+    return out
+
+
+def logged_trajectories(bundle: SimBundle) -> dict:
+    """Logged time, Pinocchio (q, v), commands, sole positions and pelvis height, on one clock."""
+    ctx = bundle.extras["context"]
+    slog = bundle.state_log.FindLog(ctx)
+    clog = bundle.command_log.FindLog(ctx)
+    t = slog.sample_times()
+    X = slog.data().T
+    C = clog.data().T
+    n = min(len(t), len(C))
+    t, X, C = t[:n], X[:n], C[:n]
+    robot, smap = bundle.handles.robot, bundle.handles.state_map
+    Q, V, soles, pelvis = [], [], [], []
+    for x in X:
+        q, v = smap.drake_to_pin(x)
+        pin.framesForwardKinematics(robot.model, robot.data, q)
+        soles.append([robot.frame_pose(f.sole_frame).translation.copy() for f in robot.spec.feet.values()])
+        pelvis.append(robot.frame_pose(robot.spec.base_body).translation[2])
+        Q.append(q)
+        V.append(v)
+    return {"t": t, "q": np.array(Q), "v": np.array(V), "command": C, "soles": np.array(soles),
+            "pelvis_z": np.array(pelvis)}
+
+
+def tracking_metrics(bundle: SimBundle, traj: dict, script: CommandScript | None, settle_s: float) -> dict:
+    """RMS tracking error per command group over settled samples, and the feet's slip."""
+    robot, layout, controller = bundle.handles.robot, bundle.layout, bundle.controller
+    t, Q, C = traj["t"], traj["q"], traj["command"]
+    settled = script.settled(t, settle_s) if script is not None else np.broadcast_to(t[:, None] >= settle_s, C.shape)
+    groups = {"head": [], "waist": [], "arms": [], "grippers": []}
+    for i, ch in enumerate(layout.spec.channels):
+        if ch.joint is not None:
+            key = "arms" if ch.group == "manip" else ch.group
+            if key in groups:
+                groups[key].append((i, robot.joints[robot.joint_index[ch.joint]].idx_q, None))
+        elif ch.gripper is not None:
+            g = layout.spec.grippers[ch.gripper]
+            groups["grippers"].append((i, robot.joints[robot.joint_index[g.joint]].idx_q, g))
+    out = {}
+    for key, items in groups.items():
+        errs = []
+        for i, iq, g in items:
+            target = C[:, i] if g is None else g.joint_target(C[:, i])
+            e = (Q[:, iq] - target)[settled[:, i]]
+            errs.append(e)
+        allerr = np.concatenate(errs) if errs else np.zeros(0)
+        out[key] = float(np.sqrt(np.mean(allerr**2))) if len(allerr) else None
+    ih = layout.index("pelvis_height")
+    z_ref = controller.pelvis_z_nominal + C[:, ih]
+    e = (traj["pelvis_z"] - z_ref)[settled[:, ih]]
+    out["pelvis_height"] = float(np.sqrt(np.mean(e**2))) if len(e) else None
+    return out
+
+
+def foot_slip(traj: dict) -> float:
+    """Largest horizontal displacement of a sole from where it stood at the start (standing)."""
+    soles = traj["soles"]
+    d = np.linalg.norm(soles[:, :, :2] - soles[0:1, :, :2], axis=-1)
+    return float(d.max()) if len(d) else 0.0
+
+
+def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration: float | None = None,
+                 seed: int = 0, meshcat: bool = False, record: str | Path | None = None,
+                 progress: bool = False) -> tuple[dict, SimBundle]:
+    """Simulate a scripted scenario with the whole-body controller in the loop; returns (results, bundle)."""
+    if isinstance(scenario, str):
+        scenario = load_scenario(scenario)
+    robot_name = robot or scenario.robot
+    duration = float(duration if duration is not None else scenario.duration)
+    session = MeshcatSession(live=meshcat, record=record) if (meshcat or record) else None
+    scripts: dict = {}
+
+    def make_source(layout):
+        scripts["script"] = CommandScript(scenario, layout)
+        return ScriptedCommandSource(scripts["script"], layout.dim)
+
+    bundle = build_closed_loop(robot_name, make_source, plant_config=PlantConfig(time_step=scenario.time_step),
+                               pushes=scenario.pushes, meshcat=session)
+    x0 = initial_state(bundle.handles, seed)
+    info = simulate(bundle, x0, duration, realtime=meshcat, progress=progress)
+    bundle.extras.update(context=info.pop("context"), simulator=info.pop("simulator"))
+    traj = logged_trajectories(bundle)
+    bundle.extras["trajectory"] = traj
+    results = {
+        "scenario": scenario.name, "robot": robot_name, "seed": seed, "duration_s": duration,
+        "fell": bool(info["fell"]), "fall_time_s": info.get("fall_time_s"),
+        "sim_time_s": info["sim_time_s"], "wall_time_s": info["wall_time_s"], "rtf": info["rtf"],
+        "qp": qp_stats(bundle.wbc_system, bundle.controller),
+        "tracking_rms": tracking_metrics(bundle, traj, scripts["script"], scenario.settle_s),
+        "foot_slip_max_m": foot_slip(traj),
+        "command_events": {"nonfinite": bundle.controller.sanitize.nonfinite_events,
+                           "clamped": bundle.controller.sanitize.clamp_events},
+        "pushes": [{"t": p.t, "duration": p.duration, "force": list(p.force)} for p in scenario.pushes],
+    }
+    if session is not None and record:
+        results["record"] = str(session.save(record))
+    return results, bundle
