@@ -335,7 +335,7 @@ class WholeBodyQP:
         Ax = A[self.A_idx]
         t2 = time.perf_counter()
         self.solver.update(q=g, l=l, u=u, Px=Px, Ax=Ax)
-        res = self.solver.solve()
+        res = self.solver.solve(raise_error=False)
         t3 = time.perf_counter()
 
         status = res.info.status

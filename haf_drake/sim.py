@@ -123,16 +123,18 @@ def simulate(bundle: SimBundle, x0: np.ndarray, duration: float, *, realtime: bo
     if bundle.meshcat is not None:
         bundle.meshcat.start(bundle.diagram, context)
     wall0 = time.perf_counter()
-    steps = max(1, int(np.ceil(duration / 0.25)))
+    chunk = 0.25
+    steps = max(1, int(np.ceil(duration / chunk)))
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=steps, desc="sim", unit="0.25 s", leave=False)
+        bar = tqdm(total=duration, desc="sim", unit="sim s", leave=False,
+                   bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")
     for k in range(steps):
-        status = simulator.AdvanceTo(min(duration, (k + 1) * 0.25))
+        status = simulator.AdvanceTo(min(duration, (k + 1) * chunk))
         if bar:
-            bar.update(1)
+            bar.update(min(duration, (k + 1) * chunk) - bar.n)
         if status.reason() == status.ReturnReason.kReachedTerminationCondition:
             break
     if bar:

@@ -17,6 +17,7 @@ class MeshcatSession:
         self.live, self.record = live, record
         self.publish_period = 1.0 / publish_hz
         self.visualizer = None
+        self.meshcat.SetCameraPose([2.2, -2.4, 1.5], [0.0, 0.0, 0.75])  # a three-quarter view of the robot
         if live:
             print(f"Meshcat: {self.meshcat.web_url()}", flush=True)
 

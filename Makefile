@@ -1,0 +1,31 @@
+# Set-up is part of every target: each one creates .venv (idempotently) before it runs.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: demo test test-slow bench notebooks clean-venv
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,lang]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/haf-drake demo --json out/demo.json
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+# Slow tests (headless-browser check of the replay, long simulations); needs Debian's chromium.
+test-slow: $(STAMP)
+	command -v chromium >/dev/null || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
+	$(BIN)/python -m pytest -q -m slow
+
+bench: $(STAMP)
+	$(BIN)/haf-drake bench wbc --json results/bench_wbc.json
+	$(BIN)/haf-drake bench sim --json results/bench_sim.json
+
+clean-venv:
+	rm -rf $(VENV)

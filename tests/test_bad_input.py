@@ -1,0 +1,66 @@
+"""Bad input gets a clear error naming what is wrong, never a crash inside the plant."""
+
+import pytest
+import yaml
+
+from controllers.robot_spec import SpecError, load_spec_file
+from haf_drake.cli import main
+from haf_drake.paths import MODELS_DIR
+from haf_drake.scenario import CommandScript, load_scenario, parse_scenario
+
+
+def test_unknown_scenario_lists_the_valid_ones(capsys):
+    assert main(["sim", "--scenario", "moonwalk"]) == 2
+    err = capsys.readouterr().err
+    assert "moonwalk" in err and "stand_push" in err and "upper_body" in err
+
+
+def test_unknown_robot_lists_the_valid_ones(capsys):
+    assert main(["sim", "--robot", "atlas", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "atlas" in err and "talos" in err
+
+
+@pytest.mark.parametrize("data, field", [
+    ({"name": "x", "duration": "long"}, "duration"),
+    ({"name": "x", "commands": [{"channel": "head.pan", "kind": "wiggle", "t": 1}]}, "kind"),
+    ({"name": "x", "commands": [{"channel": "head.pan", "kind": "ramp", "t": 1, "value": 0.1}]}, "until"),
+    ({"name": "x", "pushes": [{"t": 1, "duration": 0.2, "force": [1, 2]}]}, "force"),
+    ({"name": "x", "speed": 3}, "speed"),
+    ({"duration": 3}, "name"),
+])
+def test_malformed_scenario_names_the_field(data, field):
+    with pytest.raises(SpecError, match=field):
+        parse_scenario(data, "bad.yaml")
+
+
+def test_invalid_yaml_and_unknown_channel(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: [unclosed\n")
+    with pytest.raises(SpecError, match="not valid YAML"):
+        load_scenario(str(bad))
+    scenario = parse_scenario({"name": "x", "commands": [{"channel": "head.roll", "kind": "step", "t": 1, "value": 0}]},
+                              "x.yaml")
+    from controllers.command import CommandLayout
+    from controllers.model import RobotModel
+    from haf_drake.robots import load_robot_spec
+    from haf_drake.urdf_prep import prepare_urdf
+
+    spec = load_robot_spec("talos")
+    layout = CommandLayout.for_robot(RobotModel(prepare_urdf(spec), spec))
+    with pytest.raises(SpecError, match="head.roll.*head.pan"):
+        CommandScript(scenario, layout)
+
+
+def test_malformed_robot_spec_names_the_field(tmp_path):
+    data = yaml.safe_load((MODELS_DIR / "talos.yaml").read_text())
+    del data["camera"]["frame"]
+    path = tmp_path / "talos.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(SpecError, match="camera.*frame"):
+        load_spec_file(path)
+    data = yaml.safe_load((MODELS_DIR / "talos.yaml").read_text())
+    data["nominal_posture"]["head_1_joint"] = "up"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(SpecError, match="nominal_posture.head_1_joint"):
+        load_spec_file(path)

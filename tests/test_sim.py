@@ -1,0 +1,109 @@
+"""Closed-loop simulation: Talos free floating in Drake, held up only by contact and the QP."""
+
+import base64
+import json
+import re
+
+import numpy as np
+import pytest
+
+from haf_drake.cli import main
+from haf_drake.scenario import Push, Scenario
+from haf_drake.sim import build_closed_loop, initial_state, simulate
+from haf_drake.sim import run_scenario
+from haf_drake.sources import ScriptedCommandSource
+
+
+def test_stands_five_seconds_without_falling():
+    results, bundle = run_scenario("stand", duration=5.0)
+    assert not results["fell"]
+    assert results["qp"]["failures"] == 0
+    assert results["foot_slip_max_m"] < 1e-3
+    assert abs(results["sim_time_s"] - 5.0) < 1e-9
+    # Held up only by contact: no weld, the base is a floating body in the plant.
+    plant = bundle.handles.plant
+    assert plant.GetBodyByName("base_link").is_floating_base_body()
+
+
+def test_survives_a_push_front_and_side():
+    scenario = Scenario(name="push_test", duration=4.0, pushes=(
+        Push(t=1.0, duration=0.2, force=(60.0, 0.0, 0.0)), Push(t=2.5, duration=0.2, force=(0.0, 60.0, 0.0))))
+    results, bundle = run_scenario(scenario)
+    assert not results["fell"]
+    traj = bundle.extras["trajectory"]
+    # The push really reached the plant: the pelvis is knocked forward, then sideways, and recovers.
+    t, v = traj["t"], traj["v"]
+    quiet = (t > 0.5) & (t < 1.0)
+    front, side = (t >= 1.0) & (t < 1.4), (t >= 2.5) & (t < 2.9)
+    assert v[front, 0].max() > 5 * np.abs(v[quiet, 0]).max() + 0.01
+    assert v[side, 1].max() > 5 * np.abs(v[quiet, 1]).max() + 0.01
+    assert np.abs(v[t > 3.8, :3]).max() < 0.02
+
+
+def test_a_fall_is_detected_and_ends_the_episode():
+    scenario = Scenario(name="shove", duration=4.0, pushes=(Push(t=0.5, duration=0.5, force=(900.0, 0.0, 0.0)),))
+    results, _ = run_scenario(scenario)
+    assert results["fell"]
+    assert results["sim_time_s"] < 4.0
+
+
+def test_nan_and_out_of_range_commands_never_reach_the_plant():
+    def hostile(layout):
+        def script(t):
+            cmd = layout.nominal.copy()
+            if 0.5 <= t < 1.0:
+                cmd[layout.index("pan")] = np.nan
+                cmd[layout.index("yaw_rate")] = np.inf
+            if t >= 1.0:
+                cmd[layout.index("left_4")] = 10.0      # far beyond the elbow limit
+                cmd[layout.index("pelvis_height")] = -5.0
+            return cmd
+        return ScriptedCommandSource(script, layout.dim)
+
+    bundle = build_closed_loop("talos", hostile)
+    info = simulate(bundle, initial_state(bundle.handles, 0), 2.0)
+    assert not info["fell"]
+    sanitize = bundle.controller.sanitize
+    assert sanitize.nonfinite_events > 0 and sanitize.clamp_events > 0
+    ctx = info["context"]
+    log = bundle.state_log.FindLog(ctx).data()
+    assert np.all(np.isfinite(log))
+    robot = bundle.handles.robot
+    q, _ = bundle.handles.state_map.drake_to_pin(log[:, -1])
+    elbow = robot.joint_index["arm_left_4_joint"]
+    assert robot.q_min[elbow] - 0.02 <= q[7 + elbow] <= robot.q_max[elbow] + 0.02
+
+
+def test_record_writes_a_replay_holding_the_robot(tmp_path):
+    out = tmp_path / "replay.html"
+    results, _ = run_scenario("stand", duration=0.5, record=out)
+    html = out.read_text()
+    # The replay embeds Meshcat commands as base64 msgpack: decode them and look for the robot.
+    payload = b"".join(base64.b64decode(m) for m in re.findall(r"base64,([A-Za-z0-9+/=]+)\"", html))
+    assert len(payload) > 1_000_000                              # the meshes are embedded
+    for link in ("talos/leg_left_6_link", "talos/torso_2_link", "talos/head_2_link", "talos/arm_right_7_link"):
+        assert link.encode() in payload
+    assert b"set_animation" in payload
+
+
+def test_head_camera_renders_the_scene():
+    from haf_drake.camera import rgb_array
+
+    bundle = build_closed_loop("talos", lambda layout: ScriptedCommandSource(lambda t: layout.nominal, layout.dim),
+                               camera=True)
+    info = simulate(bundle, initial_state(bundle.handles, 0), 0.05)
+    image = rgb_array(bundle.camera, info["context"])
+    spec = bundle.handles.robot.spec
+    assert image.shape == (spec.camera.height, spec.camera.width, 3)
+    assert image.std() > 5.0                                   # not a blank frame
+
+
+def test_cli_sim_writes_json(tmp_path, capsys):
+    out = tmp_path / "stand.json"
+    assert main(["sim", "--scenario", "stand", "--duration", "0.5", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    for key in ("fell", "sim_time_s", "wall_time_s", "rtf", "qp", "tracking_rms", "foot_slip_max_m"):
+        assert key in data
+    assert set(data["qp"]) >= {"ticks", "median_us", "p99_us", "failures"}
+    assert set(data["tracking_rms"]) >= {"head", "waist", "arms", "pelvis_height"}
+    assert "fell" in capsys.readouterr().out
