@@ -141,3 +141,47 @@ def check_steer_meta(meta: Mapping[str, Any], vla: nn.Module, robot: str | None 
     if meta.get("vla_fingerprint") != fp:
         raise CheckpointMismatch(f"steer run was made for VLA weights "
                                  f"{meta.get('vla_fingerprint')}, this VLA is {fp}")
+
+
+STEER_META, STEER_WEIGHTS = "steer.json", "agent.safetensors"
+
+
+def save_steer_run(path, agent: SpectralSAC, codec: SpectralCodec | DSRLCodec,
+                   meta: Mapping[str, Any]) -> None:
+    """Write a steering checkpoint: agent weights (safetensors), codec, SAC config, meta."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    save_file({k: v.detach().contiguous() for k, v in agent.state_dict().items()},
+              str(path / STEER_WEIGHTS))
+    doc = {**dict(meta), "codec": codec.to_dict(), "sac_config": dataclasses.asdict(agent.cfg),
+           "obs_dim": agent.obs_dim, "act_dim": agent.act_dim}
+    (path / STEER_META).write_text(json.dumps(doc, indent=2))
+
+
+def load_steer_run(path, vla: nn.Module, robot: str | None = None):
+    """Load (agent, codec, meta) after checking the run was made for this VLA and robot."""
+    import json
+    from pathlib import Path
+
+    from safetensors.torch import load_file
+
+    from ..checkpoint import CheckpointError
+    from .sac import SACConfig
+    from .spectral import codec_from_dict
+
+    path = Path(path)
+    try:
+        meta = json.loads((path / STEER_META).read_text())
+        weights = load_file(str(path / STEER_WEIGHTS))
+    except Exception as e:
+        raise CheckpointError(f"cannot read steer run {path}: {e}") from e
+    check_steer_meta(meta, vla, robot)
+    agent = SpectralSAC(meta["obs_dim"], meta["act_dim"], 1.0, SACConfig(**meta["sac_config"]))
+    agent.load_state_dict(weights, strict=True)
+    return agent, codec_from_dict(meta["codec"]), meta

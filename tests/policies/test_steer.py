@@ -179,3 +179,27 @@ def test_steered_haf_uses_decoded_noise_as_stage3_noise(trained):
     policy = SteeredPolicy(vla, Fixed(), codec)
     policy.generator = g()
     assert torch.allclose(policy.act(obs)["actions"], direct, atol=1e-6)
+
+
+def test_steer_run_save_load(trained, tmp_path):
+    from policies.steer.steering import load_steer_run, save_steer_run
+    models, batch = trained
+    vla = models["flow"]
+    codec = SpectralCodec(16, 25, 8)
+    agent = SpectralSAC(feature_dim(vla), codec.latent_dim, 2.5, SACConfig(hidden=16))
+    save_steer_run(tmp_path / "s", agent, codec, steer_meta(vla, {"robot": "talos"},
+                                                             "haf-steer", codec))
+    agent2, codec2, meta = load_steer_run(tmp_path / "s", vla, robot="talos")
+    x = steer_features(vla, batch)
+    assert torch.equal(agent.act(x, True), agent2.act(x, True))
+    assert float(agent2.actor.bound[0]) == 2.5 and codec2.k == 8
+    with pytest.raises(CheckpointMismatch):
+        load_steer_run(tmp_path / "s", models["haf"])
+
+
+def test_vla_latency_bench_smoke(layout):
+    from policies.bench import vla_latency
+    out = vla_latency(layout, STATE_DIM, "tiny", num_steps=2, repeats=1)
+    assert set(out["latency_s"]) == {f"{m}_{c}" for m in ("haf_3x2", "single_2", "single_6")
+                                     for c in ("cached", "uncached")}
+    assert out["params"]["haf"] > out["params"]["flow"]
