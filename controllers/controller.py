@@ -19,9 +19,10 @@ from .wbqp import QpReferences, QpResult, QpWeights, WholeBodyQP
 
 
 class ReferenceSmoother:
-    """Critically damped second-order filter with a velocity cap: smooth (x, v, a) toward targets."""
+    """Smooth (x, v, a) toward step-like targets without overshoot, within velocity and
+    acceleration caps: the velocity follows a braking curve min(v_max, sqrt(2 a_max |e|), w/2 |e|)."""
 
-    def __init__(self, x0: np.ndarray, omega: float, v_max: np.ndarray, a_max: np.ndarray | float = np.inf):
+    def __init__(self, x0: np.ndarray, omega: float, v_max: np.ndarray, a_max: np.ndarray | float = 1e6):
         self.x = np.array(x0, dtype=float)
         self.v = np.zeros_like(self.x)
         self.a = np.zeros_like(self.x)
@@ -30,12 +31,12 @@ class ReferenceSmoother:
         self.a_max = np.broadcast_to(a_max, self.x.shape).astype(float)
 
     def step(self, target: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        w = self.omega
-        a = np.clip(w * w * (target - self.x) - 2.0 * w * self.v, -self.a_max, self.a_max)
-        v = np.clip(self.v + a * dt, -self.v_max, self.v_max)
-        self.a = (v - self.v) / dt
+        e = target - self.x
+        speed = np.minimum(np.minimum(self.v_max, np.sqrt(2.0 * self.a_max * np.abs(e))), 0.5 * self.omega * np.abs(e))
+        a = np.clip(self.omega * (np.sign(e) * speed - self.v), -self.a_max, self.a_max)
+        v = self.v + a * dt
         self.x = self.x + 0.5 * (self.v + v) * dt
-        self.v = v
+        self.v, self.a = v, a
         return self.x, self.v, self.a
 
 
@@ -78,20 +79,18 @@ class WholeBodyController:
         self.sanitize = CommandSanitizer(layout)
         self.planner = StandingPlanner(robot)
         spec = robot.spec
-        # Command channel -> actuated joint index and how to turn the channel into a joint angle.
-        self._joint_channels: list[tuple[int, int]] = []
-        self._gripper_channels: list[tuple[int, int, object]] = []
-        for i, ch in enumerate(spec.channels):
-            if ch.joint is not None:
-                self._joint_channels.append((i, robot.joint_index[ch.joint]))
-            elif ch.gripper is not None:
-                g = spec.grippers[ch.gripper]
-                self._gripper_channels.append((i, robot.joint_index[g.joint], g))
+        # Command channel -> actuated joint index; gripper openings map affinely onto their joint.
+        joint_ch = [(i, robot.joint_index[ch.joint]) for i, ch in enumerate(spec.channels) if ch.joint]
+        grip_ch = [(i, robot.joint_index[spec.grippers[ch.gripper].joint], spec.grippers[ch.gripper])
+                   for i, ch in enumerate(spec.channels) if ch.gripper]
+        self._cmd_idx = np.array([i for i, _ in joint_ch] + [i for i, _, _ in grip_ch], dtype=int)
+        self._joint_idx = np.array([j for _, j in joint_ch] + [j for _, j, _ in grip_ch], dtype=int)
+        self._scale = np.array([1.0] * len(joint_ch) + [g.open - g.closed for _, _, g in grip_ch])
+        self._offset = np.array([0.0] * len(joint_ch) + [g.closed for _, _, g in grip_ch])
         self.commanded_joints = np.zeros(robot.na, bool)
-        for _, j in self._joint_channels:
-            self.commanded_joints[j] = True
-        for _, j, _ in self._gripper_channels:
-            self.commanded_joints[j] = True
+        self.commanded_joints[self._joint_idx] = True
+        self._raw_cmd: np.ndarray | None = None     # last command received, and what it became
+        self._cmd = self._target = None
         self.i_height = spec.channel_index("pelvis_height")
         self.pelvis_z_nominal = self._nominal_pelvis_height()
         self.joint_smoother: ReferenceSmoother | None = None
@@ -108,15 +107,13 @@ class WholeBodyController:
         c = self.config
         self.joint_smoother = ReferenceSmoother(q[7:], c.smoothing_omega, c.joint_speed_fraction * self.robot.v_max,
                                                 c.joint_acc_max)
-        self.height_smoother = ReferenceSmoother(np.zeros(1), c.smoothing_omega / 3.0, np.array([0.15]))
+        self.height_smoother = ReferenceSmoother(np.zeros(1), c.smoothing_omega / 3.0, np.array([0.15]), 0.5)
+        self.refs = QpReferences(joint_w=np.where(self.commanded_joints, self.qp.w.joint_w, 0.0))
 
     def joint_targets(self, cmd: np.ndarray) -> np.ndarray:
         """Actuated joint targets from a (sanitized) command; uncommanded joints keep nominal."""
         target = self.robot.q_nominal[7:].copy()
-        for i, j in self._joint_channels:
-            target[j] = cmd[i]
-        for i, j, g in self._gripper_channels:
-            target[j] = g.joint_target(cmd[i])
+        target[self._joint_idx] = self._offset + self._scale * cmd[self._cmd_idx]
         return target
 
     def step(self, q: np.ndarray, v: np.ndarray, command: np.ndarray) -> np.ndarray:
@@ -124,19 +121,19 @@ class WholeBodyController:
         if self.joint_smoother is None:
             self.reset(q)
         dt = self.config.dt
-        cmd = self.sanitize(command)
-        q_ref, v_ref, a_ref = self.joint_smoother.step(self.joint_targets(cmd), dt)
-        dz, vz, _ = self.height_smoother.step(np.array([cmd[self.i_height]]), dt)
-        weights = self.qp.w
-        refs = QpReferences(
-            pelvis_z=self.pelvis_z_nominal + float(dz[0]), pelvis_vz=float(vz[0]),
-            q_ref=q_ref, v_ref=v_ref, a_ref=a_ref,
-            joint_w=np.where(self.commanded_joints, weights.joint_w, 0.0),
-        )
+        # The stream changes at 20 Hz: sanitize and map a command once, not on every tick.
+        if self._raw_cmd is None or not np.array_equal(command, self._raw_cmd, equal_nan=True):
+            self._raw_cmd = np.array(command, dtype=float, copy=True)
+            self._cmd = self.sanitize(command)
+            self._target = self.joint_targets(self._cmd)
+        refs = self.refs
+        refs.q_ref, refs.v_ref, refs.a_ref = self.joint_smoother.step(self._target, dt)
+        dz, vz, _ = self.height_smoother.step(self._cmd[self.i_height:self.i_height + 1], dt)
+        refs.pelvis_z, refs.pelvis_vz = self.pelvis_z_nominal + float(dz[0]), float(vz[0])
         t0 = time.perf_counter()
         self.robot.update(q, v)
         t_model = (time.perf_counter() - t0) * 1e6
-        self.planner.references(refs)
+        self.planner.references(refs)  # CoM, pelvis orientation, contacts
         result = self.qp.solve(q, v, refs, model_updated=True)
         result.t_model_us = t_model
         self.last_result = result

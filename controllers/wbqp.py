@@ -325,11 +325,11 @@ class WholeBodyQP:
         u[self.r_tau] = robot.torque_limit - tau_bias
         # Joint limits as acceleration bounds over a short horizon.
         hz = w.limit_horizon_s
-        lo = np.clip(2.0 * (robot.q_min - qa - va * hz) / hz**2, -w.max_joint_acc, w.max_joint_acc)
-        hi = np.clip(2.0 * (robot.q_max - qa - va * hz) / hz**2, -w.max_joint_acc, w.max_joint_acc)
-        bad = lo > hi
-        lo[bad] = hi[bad] = 0.5 * (lo[bad] + hi[bad])
-        l[self.r_lim], u[self.r_lim] = lo, hi
+        drift = qa + va * hz
+        lo = np.clip((2.0 / hz**2) * (robot.q_min - drift), -w.max_joint_acc, w.max_joint_acc)
+        hi = np.clip((2.0 / hz**2) * (robot.q_max - drift), -w.max_joint_acc, w.max_joint_acc)
+        l[self.r_lim] = np.minimum(lo, hi)   # beyond a limit both bounds agree: brake back inside
+        u[self.r_lim] = hi
 
         Px = H[self.P_idx]
         Ax = A[self.A_idx]

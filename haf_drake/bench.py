@@ -15,33 +15,32 @@ def _stats(samples_s: list[float]) -> dict:
     return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99)), "n": int(len(a))}
 
 
-def bench_wbc(robot_name: str = "talos", ticks: int = 2000, seed: int = 0) -> dict:
-    """QP tick (model update, assembly, OSQP solve) vs Pinocchio's computeAllTerms, same states."""
+def recorded_controller_inputs(robot_name: str, scenario: str = "upper_body", duration: float = 4.0):
+    """(q, v, command) seen by the controller at every tick of a real closed-loop run."""
+    from .scenario import CommandScript, load_scenario
+    from .sim import build_closed_loop, initial_state, simulate
+    from .sources import ScriptedCommandSource
+
+    sc = load_scenario(scenario)
+    bundle = build_closed_loop(robot_name, lambda layout: ScriptedCommandSource(CommandScript(sc, layout), layout.dim))
+    bundle.wbc_system.record_inputs = True
+    simulate(bundle, initial_state(bundle.handles, 0), duration)
+    return bundle.handles.robot, bundle.layout, bundle.wbc_system.inputs
+
+
+def bench_wbc(robot_name: str = "talos", ticks: int = 2000, scenario: str = "upper_body") -> dict:
+    """QP tick (model update, assembly, OSQP solve) vs Pinocchio's computeAllTerms on the same states.
+
+    The states are those a closed-loop run of `scenario` fed to the controller, replayed in order
+    through a fresh controller, so warm starts behave as in simulation.
+    """
     from controllers.controller import WholeBodyController
-    from controllers.model import RobotModel
 
-    from .robots import load_robot_spec
-    from controllers.command import CommandLayout
-
-    from .urdf_prep import prepare_urdf
-
-    spec = load_robot_spec(robot_name)
-    robot = RobotModel(prepare_urdf(spec), spec)
-    layout = CommandLayout.for_robot(robot)
+    robot, layout, inputs = recorded_controller_inputs(robot_name, scenario, duration=ticks * 0.002)
     controller = WholeBodyController(robot, layout)
-    rng = np.random.default_rng(seed)
-    # A standing trajectory-like sequence of states: nominal posture with small wobbles.
-    states = []
-    for k in range(ticks):
-        q = robot.q_nominal.copy()
-        q[7:] += 0.02 * np.sin(0.01 * k + np.arange(robot.na))
-        v = 0.05 * rng.standard_normal(robot.nv)
-        states.append((q, v))
-    cmd = layout.nominal.copy()
-    for q, v in states[:100]:  # warm up
-        controller.step(q, v, cmd)
-    tick, model, assembly, solve, cat = [], [], [], [], []
-    for q, v in states:
+    controller.reset(inputs[0][0])
+    tick, model, assembly, solve, cat, iters = [], [], [], [], [], []
+    for q, v, cmd in inputs:
         t0 = time.perf_counter()
         controller.step(q, v, cmd)
         tick.append(time.perf_counter() - t0)
@@ -49,14 +48,16 @@ def bench_wbc(robot_name: str = "talos", ticks: int = 2000, seed: int = 0) -> di
         model.append(r.t_model_us * 1e-6)
         assembly.append(r.t_assembly_us * 1e-6)
         solve.append(r.t_solve_us * 1e-6)
+        iters.append(r.iterations)
         t1 = time.perf_counter()
         pin.computeAllTerms(robot.model, robot.data, q, v)
         cat.append(time.perf_counter() - t1)
     out = {
-        "robot": robot_name, "qp_variables": controller.qp.n, "qp_constraints": controller.qp.m,
-        "tick": _stats(tick), "model_update": _stats(model), "qp_assembly": _stats(assembly),
-        "osqp_solve": _stats(solve), "pinocchio_computeAllTerms": _stats(cat),
-        "failures": controller.qp.failures,
+        "robot": robot_name, "states_from": f"closed-loop {scenario}", "qp_variables": controller.qp.n,
+        "qp_constraints": controller.qp.m, "tick": _stats(tick), "model_update": _stats(model),
+        "qp_assembly": _stats(assembly), "osqp_solve": _stats(solve),
+        "osqp_iterations_median": float(np.median(iters)),
+        "pinocchio_computeAllTerms": _stats(cat), "failures": controller.qp.failures,
     }
     out["ratio_tick_to_computeAllTerms"] = out["tick"]["median_us"] / out["pinocchio_computeAllTerms"]["median_us"]
     return out

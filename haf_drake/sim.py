@@ -15,6 +15,7 @@ from pydrake.systems.primitives import VectorLogSink
 from controllers.command import CommandLayout
 from controllers.controller import ControllerConfig, WholeBodyController
 
+from .contact_log import FootContactLogger
 from .plant import PlantConfig, RobotHandles, add_robot_plant, nominal_state
 from .robots import load_robot_spec
 from .scenario import CommandScript, Scenario, load_scenario
@@ -38,6 +39,7 @@ class SimBundle:
     layout: CommandLayout
     state_log: VectorLogSink
     command_log: VectorLogSink
+    contact_log: FootContactLogger
     meshcat: MeshcatSession | None = None
     camera: object | None = None
     extras: dict = field(default_factory=dict)
@@ -65,6 +67,9 @@ def build_closed_loop(spec_name: str, command_system, *, plant_config: PlantConf
     builder.Connect(plant.get_state_output_port(handles.instance), state_log.get_input_port())
     command_log = builder.AddSystem(VectorLogSink(layout.dim, LOG_PERIOD))
     builder.Connect(source.get_output_port(0), command_log.get_input_port())
+    contact_log = builder.AddSystem(FootContactLogger(plant, handles.instance,
+                                                      {s: f.body for s, f in spec.feet.items()}, LOG_PERIOD))
+    builder.Connect(plant.get_contact_results_output_port(), contact_log.port)
     sensor = None
     if camera:
         from .camera import add_head_camera
@@ -73,7 +78,7 @@ def build_closed_loop(spec_name: str, command_system, *, plant_config: PlantConf
     if meshcat is not None:
         meshcat.add_to_builder(builder, handles.scene_graph)
     diagram = builder.Build()
-    return SimBundle(diagram, handles, controller, wbc, layout, state_log, command_log, meshcat, sensor)
+    return SimBundle(diagram, handles, controller, wbc, layout, state_log, command_log, contact_log, meshcat, sensor)
 
 
 def initial_state(handles: RobotHandles, seed: int, jitter: float = 0.02) -> np.ndarray:
@@ -171,16 +176,18 @@ def logged_trajectories(bundle: SimBundle) -> dict:
     n = min(len(t), len(C))
     t, X, C = t[:n], X[:n], C[:n]
     robot, smap = bundle.handles.robot, bundle.handles.state_map
-    Q, V, soles, pelvis = [], [], [], []
+    Q, V, soles, yaws, pelvis = [], [], [], [], []
     for x in X:
         q, v = smap.drake_to_pin(x)
         pin.framesForwardKinematics(robot.model, robot.data, q)
-        soles.append([robot.frame_pose(f.sole_frame).translation.copy() for f in robot.spec.feet.values()])
+        poses = [robot.frame_pose(f.sole_frame) for f in robot.spec.feet.values()]
+        soles.append([X.translation.copy() for X in poses])
+        yaws.append([np.arctan2(X.rotation[1, 0], X.rotation[0, 0]) for X in poses])
         pelvis.append(robot.frame_pose(robot.spec.base_body).translation[2])
         Q.append(q)
         V.append(v)
     return {"t": t, "q": np.array(Q), "v": np.array(V), "command": C, "soles": np.array(soles),
-            "pelvis_z": np.array(pelvis)}
+            "sole_yaw": np.array(yaws), "pelvis_z": np.array(pelvis), "contact": bundle.contact_log.arrays()}
 
 
 def tracking_metrics(bundle: SimBundle, traj: dict, script: CommandScript | None, settle_s: float) -> dict:

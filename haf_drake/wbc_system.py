@@ -41,11 +41,15 @@ class WholeBodyControllerSystem(LeafSystem):
         self.tick_log: list[tuple[float, float, float, float, bool]] = []  # t, model, assembly, solve (us), ok
         self.force_log: list[tuple[float, np.ndarray]] = []
         self.log_forces = False
+        self.record_inputs = False
+        self.inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (q, v, command) per tick
 
     def _update(self, context, discrete_state) -> None:
         x = self.state_port.Eval(context)
         cmd = self.command_port.Eval(context)
         q, v = self.state_map.drake_to_pin(x)
+        if self.record_inputs:
+            self.inputs.append((q.copy(), v.copy(), np.array(cmd, copy=True)))
         t0 = time.perf_counter()
         tau = self.controller.step(q, v, cmd)
         wall = (time.perf_counter() - t0) * 1e6
