@@ -65,7 +65,7 @@ def bench_wbc(robot_name: str = "talos", ticks: int = 2000, scenario: str = "upp
 
 def _pd_held_rtf(robot_name: str, duration: float, config: PlantConfig) -> dict:
     """The same plant standing on Drake's implicit joint PD (no whole-body controller)."""
-    from pydrake.multibody.tree import PdControllerGains
+    from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
@@ -76,10 +76,10 @@ def _pd_held_rtf(robot_name: str, duration: float, config: PlantConfig) -> dict:
     builder = DiagramBuilder()
     handles = add_robot_plant(builder, load_robot_spec(robot_name), config, finalize=False)
     plant = handles.plant
-    for idx in plant.GetJointActuatorIndices(handles.instance):
-        act = plant.get_mutable_joint_actuator(idx)
-        kp = 2000.0 if act.joint().name().startswith("leg_") else 300.0
-        act.set_controller_gains(PdControllerGains(p=kp, d=0.05 * kp))
+    for k in range(plant.num_actuators()):  # (the per-instance index list is empty before Finalize)
+        act = plant.get_mutable_joint_actuator(JointActuatorIndex(k))
+        kp = 5000.0 if act.joint().name().startswith("leg_") else 500.0
+        act.set_controller_gains(PdControllerGains(p=kp, d=0.02 * kp))
     finalize_robot_plant(handles)
     x0 = nominal_state(handles)
     nq = plant.num_positions(handles.instance)

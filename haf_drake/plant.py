@@ -25,7 +25,7 @@ from .urdf_prep import prepare_urdf
 class PlantConfig:
     """Simulation settings. Periods are powers of two in ms where it matters (drake#15021)."""
 
-    time_step: float = 0.001
+    time_step: float = 0.002
     contact_approximation: str = "lagged"   # SAP-family: sap | similar | lagged
     ground_friction: float = 1.0
     ground_stiffness: float = 2.0e5

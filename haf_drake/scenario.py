@@ -55,7 +55,7 @@ class Scenario:
     robot: str = "talos"
     duration: float = 5.0
     settle_s: float = 1.0    # tracking is scored from this long after each step or ramp
-    time_step: float = 0.001
+    time_step: float = 0.002
     segments: tuple[Segment, ...] = ()
     pushes: tuple[Push, ...] = ()
     description: str = ""
@@ -117,7 +117,7 @@ def parse_scenario(data: dict, source: str) -> Scenario:
     return Scenario(
         name=str(data["name"]), robot=str(data.get("robot", "talos")),
         duration=_num(data, "duration", source, 5.0), settle_s=_num(data, "settle_s", source, 1.0),
-        time_step=_num(data, "time_step", source, 0.001),
+        time_step=_num(data, "time_step", source, 0.002),
         segments=tuple(segments), pushes=tuple(pushes), description=str(data.get("description", "")),
         source=source,
     )
