@@ -15,6 +15,7 @@ import pinocchio as pin
 
 from .command import CommandLayout, CommandSanitizer
 from .model import RobotModel
+from .walking import WalkingConfig, WalkingPlanner
 from .wbqp import QpReferences, QpResult, QpWeights, WholeBodyQP
 
 
@@ -47,25 +48,7 @@ class ControllerConfig:
     joint_speed_fraction: float = 0.9  # smoothed references move at most this fraction of v_max
     joint_acc_max: float = 10.0       # rad/s^2, acceleration cap of the smoothed joint references
     weights: QpWeights | None = None
-
-
-class StandingPlanner:
-    """Double support: CoM over the middle of the feet, pelvis heading from the feet."""
-
-    def __init__(self, robot: RobotModel):
-        self.robot = robot
-
-    def references(self, refs: QpReferences) -> None:
-        robot = self.robot
-        soles = [robot.frame_pose(f.sole_frame) for f in robot.spec.feet.values()]
-        refs.com_xy = 0.5 * (soles[0].translation[:2] + soles[1].translation[:2])
-        heading = soles[0].rotation[:2, 0] + soles[1].rotation[:2, 0]   # mean x axis of the feet
-        yaw = float(np.arctan2(heading[1], heading[0]))
-        cy, sy = np.cos(yaw), np.sin(yaw)
-        refs.R_WB = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-        for side in robot.spec.feet:
-            refs.in_contact[side] = True
-            refs.force_scale[side] = 1.0
+    walking: WalkingConfig | None = None
 
 
 class WholeBodyController:
@@ -77,7 +60,8 @@ class WholeBodyController:
         self.config = config or ControllerConfig()
         self.qp = WholeBodyQP(robot, self.config.weights)
         self.sanitize = CommandSanitizer(layout)
-        self.planner = StandingPlanner(robot)
+        self.planner = WalkingPlanner(robot, self.config.walking)
+        self.ticks = 0
         spec = robot.spec
         # Command channel -> actuated joint index; gripper openings map affinely onto their joint.
         joint_ch = [(i, robot.joint_index[ch.joint]) for i, ch in enumerate(spec.channels) if ch.joint]
@@ -116,10 +100,12 @@ class WholeBodyController:
         target[self._joint_idx] = self._offset + self._scale * cmd[self._cmd_idx]
         return target
 
-    def step(self, q: np.ndarray, v: np.ndarray, command: np.ndarray) -> np.ndarray:
-        """One control tick: returns actuated joint torques (Pinocchio joint order), never NaN."""
+    def step(self, q: np.ndarray, v: np.ndarray, command: np.ndarray, t: float | None = None) -> np.ndarray:
+        """One control tick at time t (default: ticks x dt): actuated joint torques, never NaN."""
         if self.joint_smoother is None:
             self.reset(q)
+        t = self.ticks * self.config.dt if t is None else t
+        self.ticks += 1
         dt = self.config.dt
         # The stream changes at 20 Hz: sanitize and map a command once, not on every tick.
         if self._raw_cmd is None or not np.array_equal(command, self._raw_cmd, equal_nan=True):
@@ -133,7 +119,8 @@ class WholeBodyController:
         t0 = time.perf_counter()
         self.robot.update(q, v)
         t_model = (time.perf_counter() - t0) * 1e6
-        self.planner.references(refs)  # CoM, pelvis orientation, contacts
+        a, b = self.layout.spec.group_slices()["move"]
+        self.planner.update(t, self._cmd[a:b], refs)  # CoM, pelvis heading, feet, contacts
         result = self.qp.solve(q, v, refs, model_updated=True)
         result.t_model_us = t_model
         self.last_result = result

@@ -51,7 +51,7 @@ class WholeBodyControllerSystem(LeafSystem):
         if self.record_inputs:
             self.inputs.append((q.copy(), v.copy(), np.array(cmd, copy=True)))
         t0 = time.perf_counter()
-        tau = self.controller.step(q, v, cmd)
+        tau = self.controller.step(q, v, cmd, context.get_time())
         wall = (time.perf_counter() - t0) * 1e6
         r = self.controller.last_result
         self.tick_log.append((context.get_time(), wall, r.t_model_us, r.t_assembly_us, r.t_solve_us, r.ok))
