@@ -53,7 +53,7 @@ class StepLimits:
 
     width: float = 0.17            # nominal distance between the sole centres (m)
     min_width: float = 0.15
-    max_width: float = 0.30
+    max_width: float = 0.34
     max_forward: float = 0.28
     max_backward: float = 0.12
     max_turn_out: float = 0.35     # rad, swing toe turning away from the stance foot
@@ -86,20 +86,23 @@ class FootstepPlanner:
         self.clamped_steps = 0
 
     def next_step(self, stance: Footstep, velocity: np.ndarray, heading: float) -> tuple[Footstep, float]:
-        """Swing-foot landing for one step period of `velocity`; returns (footstep, new heading)."""
+        """Swing-foot landing one step period of `velocity` after `heading` (the commanded
+        heading now); returns (footstep, heading at landing)."""
         vx, vy, wz = (float(v) for v in velocity)
         T = self.timing.step_period
         swing = other_side(stance.side)
         sign = 1.0 if swing == "left" else -1.0
         heading_new = heading + wz * T
+        # Sideways, the leading foot takes the whole lateral step and the trailing one closes
+        # in to the nominal width (the feet never cross); forwards, the midpoint moves v T.
+        lateral = 2.0 * vy * T if sign * vy > 0 else 0.0
         midpoint = stance.xy + rot2(stance.yaw) @ np.array([0.0, sign * 0.5 * self.limits.width])
-        midpoint_new = midpoint + rot2(heading_new) @ np.array([vx * T, vy * T])
+        midpoint_new = midpoint + rot2(heading_new) @ np.array([vx * T, lateral])
         target_xy = midpoint_new + rot2(heading_new) @ np.array([0.0, sign * 0.5 * self.limits.width])
         raw = Footstep(swing, float(target_xy[0]), float(target_xy[1]), wrap_angle(heading_new))
-        step = self.clamp(stance, *stance.to_local(raw))
-        # The heading keeps integrating the command even when a step is clamped, so that the
-        # next (toe-out) step catches up on a turn the previous (toe-in) step could not make.
-        return step, heading_new
+        # A clamped (toe-in) step leaves its turn to the next (toe-out) one: the heading is the
+        # integrated command, not the feet.
+        return self.clamp(stance, *stance.to_local(raw)), heading_new
 
     def clamp(self, stance: Footstep, dx: float, dy: float, dyaw: float) -> Footstep:
         lim = self.limits

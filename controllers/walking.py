@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .footsteps import Footstep, FootstepPlanner, GaitTiming, StepLimits, other_side, rot2, wrap_angle
+from .footsteps import Footstep, FootstepPlanner, GaitTiming, StepLimits, other_side, rot2
 from .lipm_mpc import LipmMpc, MpcPlan, SupportSample
 from .model import RobotModel
 from .support import hull_halfplanes, rectangle_halfplanes
@@ -71,7 +71,8 @@ class WalkingPlanner:
         self.half_size = spec.foot_half_size
         self.mode = "stand"
         self.phase: Phase | None = None
-        self.heading = 0.0
+        self.heading = 0.0                          # commanded heading, integrated while walking
+        self.t_heading: float | None = None
         self.feet: dict[str, Footstep] = {}        # where each sole is planted (or lifted from)
         self.ground_z = 0.0
         self.swing: SwingTrajectory | None = None
@@ -107,6 +108,9 @@ class WalkingPlanner:
             else:
                 self._stand_refs(refs)
                 return
+        if walking and self.t_heading is not None:
+            self.heading += self.velocity[2] * (t - self.t_heading)   # the commanded heading, integrated
+        self.t_heading = t
         self._advance(t, walking)
         if self.mode == "stand":
             self._stand_refs(refs)
@@ -134,6 +138,7 @@ class WalkingPlanner:
         if ph.kind == "ds":
             if ph.role == "stop":
                 self.mode, self.phase, self.plan, self.last_plan = "stand", None, None, None
+                self.t_heading = None
                 return
             target = self._next_target(ph.stance, walking)
             if target is None:          # the feet are already side by side: finish in the middle
@@ -158,7 +163,7 @@ class WalkingPlanner:
     def _next_target(self, stance_side: str, walking: bool) -> Footstep | None:
         stance = self.feet[stance_side]
         if walking and self.mode != "stop":
-            target, self.heading = self.footsteps.next_step(stance, self.velocity, self.heading)
+            target, _ = self.footsteps.next_step(stance, self.velocity, self.heading)
             return target
         self.mode = "stop"
         swing = self.feet[other_side(stance_side)]

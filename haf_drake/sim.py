@@ -16,6 +16,7 @@ from controllers.command import CommandLayout
 from controllers.controller import ControllerConfig, WholeBodyController
 
 from .contact_log import FootContactLogger
+from .metrics import foot_slip, locomotion_metrics, logged_trajectories, qp_stats, tracking_metrics
 from .plant import PlantConfig, RobotHandles, add_robot_plant, nominal_state
 from .robots import load_robot_spec
 from .scenario import CommandScript, Scenario, load_scenario
@@ -155,78 +156,6 @@ def simulate(bundle: SimBundle, x0: np.ndarray, duration: float, *, realtime: bo
     return info
 
 
-def qp_stats(wbc: WholeBodyControllerSystem, controller: WholeBodyController) -> dict:
-    ticks = np.array([t[1:5] for t in wbc.tick_log]) if wbc.tick_log else np.zeros((0, 4))
-    out = {"ticks": int(len(ticks)), "failures": int(controller.qp.failures)}
-    if len(ticks):
-        out.update(median_us=float(np.median(ticks[:, 0])), p99_us=float(np.percentile(ticks[:, 0], 99)),
-                   model_median_us=float(np.median(ticks[:, 1])), assembly_median_us=float(np.median(ticks[:, 2])),
-                   solve_median_us=float(np.median(ticks[:, 3])))
-    return out
-
-
-def logged_trajectories(bundle: SimBundle) -> dict:
-    """Logged time, Pinocchio (q, v), commands, sole positions and pelvis height, on one clock."""
-    ctx = bundle.extras["context"]
-    slog = bundle.state_log.FindLog(ctx)
-    clog = bundle.command_log.FindLog(ctx)
-    t = slog.sample_times()
-    X = slog.data().T
-    C = clog.data().T
-    n = min(len(t), len(C))
-    t, X, C = t[:n], X[:n], C[:n]
-    robot, smap = bundle.handles.robot, bundle.handles.state_map
-    Q, V, soles, yaws, pelvis = [], [], [], [], []
-    for x in X:
-        q, v = smap.drake_to_pin(x)
-        pin.framesForwardKinematics(robot.model, robot.data, q)
-        poses = [robot.frame_pose(f.sole_frame) for f in robot.spec.feet.values()]
-        soles.append([X.translation.copy() for X in poses])
-        yaws.append([np.arctan2(X.rotation[1, 0], X.rotation[0, 0]) for X in poses])
-        pelvis.append(robot.frame_pose(robot.spec.base_body).translation[2])
-        Q.append(q)
-        V.append(v)
-    return {"t": t, "q": np.array(Q), "v": np.array(V), "command": C, "soles": np.array(soles),
-            "sole_yaw": np.array(yaws), "pelvis_z": np.array(pelvis), "contact": bundle.contact_log.arrays()}
-
-
-def tracking_metrics(bundle: SimBundle, traj: dict, script: CommandScript | None, settle_s: float) -> dict:
-    """RMS tracking error per command group over settled samples, and the feet's slip."""
-    robot, layout, controller = bundle.handles.robot, bundle.layout, bundle.controller
-    t, Q, C = traj["t"], traj["q"], traj["command"]
-    settled = script.settled(t, settle_s) if script is not None else np.broadcast_to(t[:, None] >= settle_s, C.shape)
-    groups = {"head": [], "waist": [], "arms": [], "grippers": []}
-    for i, ch in enumerate(layout.spec.channels):
-        if ch.joint is not None:
-            key = "arms" if ch.group == "manip" else ch.group
-            if key in groups:
-                groups[key].append((i, robot.joints[robot.joint_index[ch.joint]].idx_q, None))
-        elif ch.gripper is not None:
-            g = layout.spec.grippers[ch.gripper]
-            groups["grippers"].append((i, robot.joints[robot.joint_index[g.joint]].idx_q, g))
-    out = {}
-    for key, items in groups.items():
-        errs = []
-        for i, iq, g in items:
-            target = C[:, i] if g is None else g.joint_target(C[:, i])
-            e = (Q[:, iq] - target)[settled[:, i]]
-            errs.append(e)
-        allerr = np.concatenate(errs) if errs else np.zeros(0)
-        out[key] = float(np.sqrt(np.mean(allerr**2))) if len(allerr) else None
-    ih = layout.index("pelvis_height")
-    z_ref = controller.pelvis_z_nominal + C[:, ih]
-    e = (traj["pelvis_z"] - z_ref)[settled[:, ih]]
-    out["pelvis_height"] = float(np.sqrt(np.mean(e**2))) if len(e) else None
-    return out
-
-
-def foot_slip(traj: dict) -> float:
-    """Largest horizontal displacement of a sole from where it stood at the start (standing)."""
-    soles = traj["soles"]
-    d = np.linalg.norm(soles[:, :, :2] - soles[0:1, :, :2], axis=-1)
-    return float(d.max()) if len(d) else 0.0
-
-
 def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration: float | None = None,
                  seed: int = 0, meshcat: bool = False, record: str | Path | None = None,
                  progress: bool = False) -> tuple[dict, SimBundle]:
@@ -256,6 +185,7 @@ def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration
         "qp": qp_stats(bundle.wbc_system, bundle.controller),
         "tracking_rms": tracking_metrics(bundle, traj, scripts["script"], scenario.settle_s),
         "foot_slip_max_m": foot_slip(traj),
+        **locomotion_metrics(bundle, traj, scripts["script"], scenario.settle_s),
         "command_events": {"nonfinite": bundle.controller.sanitize.nonfinite_events,
                            "clamped": bundle.controller.sanitize.clamp_events},
         "pushes": [{"t": p.t, "duration": p.duration, "force": list(p.force)} for p in scenario.pushes],

@@ -62,9 +62,9 @@ nominal_posture:                                  # SRDF half_sitting
 torque_limit_scale: 1.0                           # applied to the URDF effort limits
 commands:
   move:
-    - {name: vx, min: -0.3, max: 0.4}             # m/s, heading frame
-    - {name: vy, min: -0.2, max: 0.2}
-    - {name: yaw_rate, min: -0.6, max: 0.6}       # rad/s
+    - {name: vx, min: -0.2, max: 0.35}            # m/s, heading frame (the gait's step limits)
+    - {name: vy, min: -0.12, max: 0.12}
+    - {name: yaw_rate, min: -0.4, max: 0.4}       # rad/s
     - {name: pelvis_height, min: -0.15, max: 0.02}  # m, offset from the nominal pelvis height
     - {name: walk, min: 0.0, max: 1.0}            # skill mode: < 0.5 stand, >= 0.5 walk
   head:

@@ -1,0 +1,53 @@
+"""Policy benchmarks for ``haf-drake bench vla --json PATH`` and ``haf-drake bench steer``.
+
+Imports :mod:`policies` only (no pydrake). The shapes are Talos's: an action chunk of
+H = 100 steps of D = 25 (move 5, head 2, waist 2, manip 16) and a 70-dimensional
+proprioceptive state, without reading the robot spec. Both functions return JSON-able dicts
+whose figures are measured next to same-run baselines, the variants interleaved round-robin
+(see :mod:`policies.bench`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from policies.bench import steer_timings, vla_latency
+from policies.layout import ActionLayout
+
+TALOS_GROUP_SIZES = {"move": 5, "head": 2, "waist": 2, "manip": 16}
+TALOS_STATE_DIM = 70
+
+
+def talos_layout() -> ActionLayout:
+    return ActionLayout.from_sizes(TALOS_GROUP_SIZES)
+
+
+def bench_vla(config: Any = "small", repeats: int = 10, seed: int = 0, num_steps: int = 10,
+              threads: int | None = None, state_dim: int = TALOS_STATE_DIM,
+              warmup: int = 1) -> dict[str, Any]:
+    """Latency per chunk of HAF-VLA (3 stages x ``num_steps``), single-stage ``num_steps``
+    and ``3 * num_steps`` steps, same backbone and weights, with and without the prefix
+    cache: median / p90 seconds, parameter counts, HAF / single ratio (issue 5's target
+    <= 1.6), prefix-cache speed-ups and cached-vs-uncached agreement.
+
+    Args:
+        config: flow-VLA preset ("tiny" | "small" | "base" | "default"), dict or config.
+        repeats: timed calls per variant (round-robin), after ``warmup`` untimed rounds.
+        threads: torch intra-op threads for the measurement (None: leave as is).
+    """
+    out = vla_latency(talos_layout(), state_dim, config, num_steps=num_steps,
+                      repeats=repeats, seed=seed, warmup=warmup, threads=threads)
+    return {"benchmark": "vla", "robot_shape": "talos", "seed": seed, **out}
+
+
+def bench_steer(seed: int = 0, config: Any = "small", repeats: int = 10, k: int = 8,
+                batch_size: int = 256, threads: int | None = None,
+                state_dim: int = TALOS_STATE_DIM, warmup: int = 1) -> dict[str, Any]:
+    """HAF-Steer hot paths with their baselines: SAC updates/s (batch ``batch_size``, the
+    K x D spectral action, actor input = pooled prefix features + state) vs one twin-critic
+    forward+backward; flow-inversion time per chunk (single-stage; HAF stage 3 with
+    teacher-forced caches) vs one forward sample of the same model; actor time per
+    decision (sample z, IDCT to noise) vs the VLA's chunk sampling."""
+    out = steer_timings(talos_layout(), state_dim, config, k=k, batch_size=batch_size,
+                        repeats=repeats, seed=seed, warmup=warmup, threads=threads)
+    return {"benchmark": "steer", "robot_shape": "talos", "seed": seed, **out}
