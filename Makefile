@@ -26,6 +26,7 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/haf-drake bench wbc --json results/bench_wbc.json
 	$(BIN)/haf-drake bench sim --json results/bench_sim.json
+	$(BIN)/haf-drake bench mpc --json results/bench_mpc.json
 
 clean-venv:
 	rm -rf $(VENV)

@@ -47,6 +47,7 @@ class ControllerConfig:
     smoothing_omega: float = 30.0     # rad/s, command smoother bandwidth
     joint_speed_fraction: float = 0.9  # smoothed references move at most this fraction of v_max
     joint_acc_max: float = 10.0       # rad/s^2, acceleration cap of the smoothed joint references
+    joint_speed_max: float = 1.5      # rad/s, absolute speed cap of the smoothed joint references
     weights: QpWeights | None = None
     walking: WalkingConfig | None = None
 
@@ -89,8 +90,8 @@ class WholeBodyController:
     def reset(self, q: np.ndarray) -> None:
         """Start the reference smoothers at the measured configuration."""
         c = self.config
-        self.joint_smoother = ReferenceSmoother(q[7:], c.smoothing_omega, c.joint_speed_fraction * self.robot.v_max,
-                                                c.joint_acc_max)
+        v_cap = np.minimum(c.joint_speed_fraction * self.robot.v_max, c.joint_speed_max)
+        self.joint_smoother = ReferenceSmoother(q[7:], c.smoothing_omega, v_cap, c.joint_acc_max)
         self.height_smoother = ReferenceSmoother(np.zeros(1), c.smoothing_omega / 3.0, np.array([0.15]), 0.5)
         self.refs = QpReferences(joint_w=np.where(self.commanded_joints, self.qp.w.joint_w, 0.0))
 

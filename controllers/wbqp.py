@@ -30,15 +30,17 @@ class QpWeights:
     """Task weights and gains (acceleration-level PD: a = a_ref + Kp e + Kd de, Kd = 2 sqrt(Kp))."""
 
     com_kp: float = 100.0
-    com_w: float = 10.0
+    com_w: float = 100.0
     base_rot_kp: float = 200.0
-    base_rot_w: float = 2.0
+    base_rot_w: float = 20.0
     pelvis_height_kp: float = 150.0
-    pelvis_height_w: float = 10.0
+    pelvis_height_w: float = 100.0
     foot_kp: float = 400.0
-    foot_w: float = 10.0
+    foot_w: float = 100.0
     joint_kp: float = 900.0
     joint_w: float = 1.0
+    joint_acc_max: float = 60.0   # rad/s^2: a joint that cannot follow (torque bound) must not
+                                  # outweigh balance, so its PD demand saturates
     posture_kp: float = 25.0
     posture_w: float = 0.01
     force_w: float = 1e-5
@@ -307,7 +309,8 @@ class WholeBodyQP:
             kp = refs.joint_kp if refs.joint_kp is not None else np.full(na, w.joint_kp)
             a_ref = refs.a_ref if refs.a_ref is not None else 0.0
             v_ref = refs.v_ref if refs.v_ref is not None else 0.0
-            a_j = a_ref + kp * (refs.q_ref - qa) + 2.0 * np.sqrt(kp) * (v_ref - va)
+            a_j = np.clip(a_ref + kp * (refs.q_ref - qa) + 2.0 * np.sqrt(kp) * (v_ref - va),
+                          -w.joint_acc_max, w.joint_acc_max)
             wj = refs.joint_w if refs.joint_w is not None else np.full(na, w.joint_w)
             diag = diag + wj
             rhs = rhs + wj * a_j

@@ -107,15 +107,42 @@ def _pd_held_rtf(robot_name: str, duration: float, config: PlantConfig) -> dict:
 
 
 def bench_sim(robot_name: str = "talos", duration: float = 5.0) -> dict:
-    """Real-time factor of closed-loop standing next to the same plant held by Drake's joint PD."""
+    """Real-time factors of closed-loop standing and walking next to the same plant held by
+    Drake's implicit joint PD, all in the same run."""
+    from dataclasses import replace
+
+    from .scenario import Scenario, load_scenario
     from .sim import run_scenario
-    from .scenario import Scenario
 
     config = PlantConfig()
     pd = _pd_held_rtf(robot_name, duration, config)
-    results, _ = run_scenario(Scenario(name="stand_bench", robot=robot_name, duration=duration))
-    closed = {"rtf": results["rtf"], "wall_time_s": results["wall_time_s"], "fell": results["fell"],
-              "qp_median_us": results["qp"].get("median_us")}
-    return {"robot": robot_name, "sim_duration_s": duration, "time_step_s": config.time_step,
-            "closed_loop_standing": closed, "drake_joint_pd_standing": pd,
-            "ratio_closed_loop_to_pd_rtf": closed["rtf"] / pd["rtf"]}
+    out = {"robot": robot_name, "sim_duration_s": duration, "time_step_s": config.time_step,
+           "drake_joint_pd_standing": pd}
+    for key, scenario in (("closed_loop_standing", Scenario(name="stand_bench", robot=robot_name, duration=duration)),
+                          ("closed_loop_walking", replace(load_scenario("walk_forward"), robot=robot_name,
+                                                          duration=duration + 1.0))):
+        results, _ = run_scenario(scenario)
+        out[key] = {"rtf": results["rtf"], "wall_time_s": results["wall_time_s"], "fell": results["fell"],
+                    "qp_median_us": results["qp"].get("median_us"), "steps": results["steps"]}
+        out[f"ratio_{key}_to_pd_rtf"] = results["rtf"] / pd["rtf"]
+    return out
+
+
+def bench_mpc(robot_name: str = "talos", duration: float = 8.0) -> dict:
+    """LIPM MPC solve time while walking, next to the QP tick of the same closed-loop run."""
+    from dataclasses import replace
+
+    from .scenario import load_scenario
+    from .sim import run_scenario
+
+    results, bundle = run_scenario(replace(load_scenario("walk_forward"), robot=robot_name, duration=duration))
+    mpc = bundle.controller.planner.mpc
+    ms = np.asarray(mpc.solve_ms)
+    tick_us = np.array([t[1] for t in bundle.wbc_system.tick_log])
+    out = {"robot": robot_name, "scenario": "walk_forward", "horizon_s": mpc.N * mpc.dt, "samples": mpc.N,
+           "variables": 2 * mpc.N, "constraints": mpc.N * mpc.m, "solves": int(len(ms)),
+           "failures": int(mpc.failures), "fell": results["fell"],
+           "mpc_solve": {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99))},
+           "qp_tick": {"median_ms": float(np.median(tick_us)) / 1e3, "p99_ms": float(np.percentile(tick_us, 99)) / 1e3}}
+    out["ratio_mpc_to_qp_tick"] = out["mpc_solve"]["median_ms"] / out["qp_tick"]["median_ms"]
+    return out

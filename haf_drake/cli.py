@@ -77,6 +77,9 @@ def cmd_bench(args) -> int:
     elif args.what == "sim":
         results = bench.bench_sim(args.robot, duration=args.duration or 5.0)
         title = "simulation real-time factor"
+    elif args.what == "mpc":
+        results = bench.bench_mpc(args.robot, duration=args.duration or 8.0)
+        title = "locomotion MPC solve"
     else:  # argparse restricts choices; kept for clarity
         raise ValueError(f"unknown benchmark {args.what!r}")
     print_table(results, title=title)
@@ -112,12 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks of the hot paths, with same-run baselines",
                        description="wbc: QP tick split into model update, assembly and OSQP solve, next to "
-                                   "Pinocchio's computeAllTerms. sim: closed-loop standing real-time factor next "
-                                   "to the same plant held by Drake's implicit joint PD.")
-    p.add_argument("what", choices=["wbc", "sim"], help="what to measure")
+                                   "Pinocchio's computeAllTerms. sim: closed-loop standing and walking real-time "
+                                   "factors next to the same plant held by Drake's implicit joint PD. mpc: LIPM "
+                                   "MPC solve time while walking next to the QP tick of the same run.")
+    p.add_argument("what", choices=["wbc", "sim", "mpc"], help="what to measure")
     p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
     p.add_argument("--ticks", type=int, default=2000, help="wbc: number of QP ticks; default: 2000")
-    p.add_argument("--duration", type=float, help="sim: simulated seconds; default: 5")
+    p.add_argument("--duration", type=float, help="sim/mpc: simulated seconds; default: 5 (sim), 8 (mpc)")
     p.add_argument("--json", metavar="PATH", help="write machine-readable results to PATH")
     p.set_defaults(func=cmd_bench)
     return parser

@@ -24,11 +24,12 @@ def talos_layout() -> ActionLayout:
 
 def bench_vla(config: Any = "small", repeats: int = 10, seed: int = 0, num_steps: int = 10,
               threads: int | None = None, state_dim: int = TALOS_STATE_DIM,
-              warmup: int = 1) -> dict[str, Any]:
+              warmup: int = 1, train_batch: int = 8) -> dict[str, Any]:
     """Latency per chunk of HAF-VLA (3 stages x ``num_steps``), single-stage ``num_steps``
     and ``3 * num_steps`` steps, same backbone and weights, with and without the prefix
     cache: median / p90 seconds, parameter counts, HAF / single ratio (issue 5's target
-    <= 1.6), prefix-cache speed-ups and cached-vs-uncached agreement.
+    <= 1.6), prefix-cache speed-ups, cached-vs-uncached agreement, and the training step
+    time of both models at batch ``train_batch`` (0 skips it).
 
     Args:
         config: flow-VLA preset ("tiny" | "small" | "base" | "default"), dict or config.
@@ -36,7 +37,8 @@ def bench_vla(config: Any = "small", repeats: int = 10, seed: int = 0, num_steps
         threads: torch intra-op threads for the measurement (None: leave as is).
     """
     out = vla_latency(talos_layout(), state_dim, config, num_steps=num_steps,
-                      repeats=repeats, seed=seed, warmup=warmup, threads=threads)
+                      repeats=repeats, seed=seed, warmup=warmup, threads=threads,
+                      train_batch=train_batch)
     return {"benchmark": "vla", "robot_shape": "talos", "seed": seed, **out}
 
 

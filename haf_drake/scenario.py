@@ -50,6 +50,17 @@ class Push:
 
 
 @dataclass(frozen=True)
+class RandomCommands:
+    """Seeded random piecewise-constant commands of whole groups within the channels' limits."""
+
+    start: float = 1.0
+    hold: tuple[float, float] = (2.0, 5.0)     # seconds a random value is held
+    walk_probability: float = 0.7
+    groups: tuple[str, ...] = ("move", "head", "waist", "manip")
+    range_scale: float = 1.0                   # fraction of each channel's range around nominal
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     robot: str = "talos"
@@ -58,6 +69,7 @@ class Scenario:
     time_step: float = 0.002
     segments: tuple[Segment, ...] = ()
     pushes: tuple[Push, ...] = ()
+    random: RandomCommands | None = None
     description: str = ""
     source: str = field(default="", compare=False)
 
@@ -76,7 +88,7 @@ def _num(entry: dict, key: str, where: str, default=None) -> float:
 def parse_scenario(data: dict, source: str) -> Scenario:
     if not isinstance(data, dict):
         raise SpecError(f"{source}: a scenario file must hold a mapping")
-    known = {"name", "robot", "duration", "settle_s", "time_step", "commands", "pushes", "description"}
+    known = {"name", "robot", "duration", "settle_s", "time_step", "commands", "pushes", "random", "description"}
     unknown = set(data) - known
     if unknown:
         raise SpecError(f"{source}: unknown field(s) {sorted(unknown)}; valid fields: {sorted(known)}")
@@ -114,7 +126,26 @@ def parse_scenario(data: dict, source: str) -> Scenario:
             raise SpecError(f"{where}.force: expected [fx, fy, fz] in newtons, got {force!r}")
         pushes.append(Push(t=_num(entry, "t", where), duration=_num(entry, "duration", where),
                            force=tuple(float(f) for f in force), body=entry.get("body")))
+    random = None
+    if data.get("random") is not None:
+        r = data["random"]
+        where = f"{source}: random"
+        if not isinstance(r, dict):
+            raise SpecError(f"{where}: expected a mapping")
+        unknown = set(r) - {"start", "hold", "walk_probability", "groups", "range_scale"}
+        if unknown:
+            raise SpecError(f"{where}: unknown field(s) {sorted(unknown)}")
+        hold = r.get("hold", [2.0, 5.0])
+        if not (isinstance(hold, list) and len(hold) == 2 and 0 < hold[0] <= hold[1]):
+            raise SpecError(f"{where}.hold: expected [min_s, max_s] with 0 < min <= max, got {hold!r}")
+        groups = r.get("groups", ["move", "head", "waist", "manip"])
+        if not isinstance(groups, list) or not set(groups) <= {"move", "head", "waist", "manip"}:
+            raise SpecError(f"{where}.groups: expected a list of move/head/waist/manip, got {groups!r}")
+        random = RandomCommands(start=_num(r, "start", where, 1.0), hold=(float(hold[0]), float(hold[1])),
+                                walk_probability=_num(r, "walk_probability", where, 0.7), groups=tuple(groups),
+                                range_scale=_num(r, "range_scale", where, 1.0))
     return Scenario(
+        random=random,
         name=str(data["name"]), robot=str(data.get("robot", "talos")),
         duration=_num(data, "duration", source, 5.0), settle_s=_num(data, "settle_s", source, 1.0),
         time_step=_num(data, "time_step", source, 0.002),
@@ -141,14 +172,45 @@ def load_scenario(name_or_path: str) -> Scenario:
     return parse_scenario(data, str(path))
 
 
-class CommandScript:
-    """The scripted command as a function of time: nominal values with the segments applied."""
+def random_segments(spec: RandomCommands, layout: CommandLayout, duration: float, seed: int) -> list[Segment]:
+    """Step segments: each group holds uniform random values (within limits) for random times."""
+    segments = []
+    slices = layout.spec.group_slices()
+    for group in spec.groups:
+        # One stream per group, so a group's sequence depends on the seed alone (not on the
+        # duration or on which other groups are randomised).
+        rng = np.random.default_rng([seed, ("move", "head", "waist", "manip").index(group)])
+        a, b = slices[group]
+        t = spec.start
+        while t < duration:
+            values = {}
+            for i in range(a, b):
+                lo, hi, nom = layout.low[i], layout.high[i], layout.nominal[i]
+                lo, hi = nom + spec.range_scale * (lo - nom), nom + spec.range_scale * (hi - nom)
+                values[i] = rng.uniform(lo, hi)
+            if group == "move":
+                walk = rng.uniform() < spec.walk_probability
+                values[layout.index("walk")] = 1.0 if walk else 0.0
+                if not walk:
+                    for name in ("vx", "vy", "yaw_rate"):
+                        values[layout.index(name)] = 0.0
+            for i, value in values.items():
+                ch = layout.spec.channels[i]
+                segments.append(Segment(channel=f"{ch.group}.{ch.name}", kind="step", t=float(t), value=float(value)))
+            t += rng.uniform(*spec.hold)
+    return segments
 
-    def __init__(self, scenario: Scenario, layout: CommandLayout):
+
+class CommandScript:
+    """The scripted command as a function of time: nominal values with the segments applied
+    (a scenario's `random` block adds seeded random steps)."""
+
+    def __init__(self, scenario: Scenario, layout: CommandLayout, seed: int = 0):
         self.layout = layout
         index = {f"{c.group}.{c.name}": i for i, c in enumerate(layout.spec.channels)}
         self.segments = []
-        for seg in sorted(scenario.segments, key=lambda s: s.t):
+        extra = random_segments(scenario.random, layout, scenario.duration, seed) if scenario.random else []
+        for seg in sorted([*scenario.segments, *extra], key=lambda s: s.t):
             if seg.channel not in index:
                 raise SpecError(f"{scenario.source}: unknown command channel {seg.channel!r}; "
                                 f"valid channels: {', '.join(index)}")

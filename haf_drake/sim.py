@@ -168,7 +168,7 @@ def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration
     scripts: dict = {}
 
     def make_source(layout):
-        scripts["script"] = CommandScript(scenario, layout)
+        scripts["script"] = CommandScript(scenario, layout, seed)
         return ScriptedCommandSource(scripts["script"], layout.dim)
 
     bundle = build_closed_loop(robot_name, make_source, plant_config=PlantConfig(time_step=scenario.time_step),
