@@ -30,7 +30,7 @@ class QpWeights:
     """Task weights and gains (acceleration-level PD: a = a_ref + Kp e + Kd de, Kd = 2 sqrt(Kp))."""
 
     com_kp: float = 100.0
-    com_w: float = 100.0
+    com_w: float = 1000.0
     base_rot_kp: float = 200.0
     base_rot_w: float = 20.0
     pelvis_height_kp: float = 150.0
