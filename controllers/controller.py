@@ -8,7 +8,7 @@ and contact references, and solves the whole-body QP.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
@@ -50,6 +50,9 @@ class ControllerConfig:
     joint_speed_max: float = 1.5      # rad/s, absolute speed cap of the smoothed joint references
     weights: QpWeights | None = None
     walking: WalkingConfig | None = None
+    # Joint-task weight per command group: the waist carries the upper body (40 kg on Talos),
+    # so the QP must not bend it to chase a CoM error the legs can fix.
+    group_weights: dict = field(default_factory=lambda: {"head": 1.0, "waist": 10.0, "manip": 1.0})
 
 
 class WholeBodyController:
@@ -93,7 +96,17 @@ class WholeBodyController:
         v_cap = np.minimum(c.joint_speed_fraction * self.robot.v_max, c.joint_speed_max)
         self.joint_smoother = ReferenceSmoother(q[7:], c.smoothing_omega, v_cap, c.joint_acc_max)
         self.height_smoother = ReferenceSmoother(np.zeros(1), c.smoothing_omega / 3.0, np.array([0.15]), 0.5)
-        self.refs = QpReferences(joint_w=np.where(self.commanded_joints, self.qp.w.joint_w, 0.0))
+        self.refs = QpReferences(joint_w=self._joint_weights())
+
+    def _joint_weights(self) -> np.ndarray:
+        """Per actuated joint: its command group's weight times the QP's joint weight (0: posture only)."""
+        spec, robot = self.robot.spec, self.robot
+        w = np.zeros(robot.na)
+        for ch in spec.channels:
+            joint = ch.joint or (spec.grippers[ch.gripper].joint if ch.gripper else None)
+            if joint is not None:
+                w[robot.joint_index[joint]] = self.config.group_weights.get(ch.group, 1.0) * self.qp.w.joint_w
+        return w
 
     def joint_targets(self, cmd: np.ndarray) -> np.ndarray:
         """Actuated joint targets from a (sanitized) command; uncommanded joints keep nominal."""

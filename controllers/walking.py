@@ -275,8 +275,11 @@ class WalkingPlanner:
             swing = other_side(ph.stance)
             refs.in_contact[ph.stance], refs.force_scale[ph.stance] = True, 1.0
             refs.in_contact[swing], refs.force_scale[swing] = False, 0.0
-            refs.foot_pose[swing] = self.swing.evaluate(t - ph.t0)
-            yaw = _mean_yaw(self.feet[ph.stance].yaw, ph.target.yaw)
+            X_WF, V_WF, A_WF = self.swing.evaluate(t - ph.t0)
+            refs.foot_pose[swing] = (X_WF, V_WF, A_WF)
+            # The pelvis faces between the stance foot and the swinging foot, continuously.
+            yaw = _mean_yaw(self.feet[ph.stance].yaw, _yaw_of(X_WF.rotation))
+            yaw_rate = 0.5 * V_WF[5]
         else:
             s = (t - ph.t0) / max(ph.t1 - ph.t0, 1e-6)
             loaded = ph.stance
@@ -284,9 +287,9 @@ class WalkingPlanner:
             refs.in_contact[loaded] = refs.in_contact[unloaded] = True
             refs.force_scale[loaded] = min(1.0, (t - ph.t0) / cfg.load_time) if ph.role != "start" else 1.0
             refs.force_scale[unloaded] = 1.0 if ph.role == "stop" else max(0.0, 1.0 - s)
-            yaw = _mean_yaw(self.feet["left"].yaw, self.feet["right"].yaw)
+            yaw, yaw_rate = _mean_yaw(self.feet["left"].yaw, self.feet["right"].yaw), 0.0
         refs.R_WB = _rotz(yaw)
-        refs.w_WB = np.array([0.0, 0.0, 0.0])
+        refs.w_WB = np.array([0.0, 0.0, yaw_rate])
 
 
 def _rotz(yaw: float) -> np.ndarray:

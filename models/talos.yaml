@@ -72,7 +72,7 @@ commands:
     - {name: tilt, joint: head_1_joint}
   waist:
     - {name: yaw, joint: torso_1_joint}
-    - {name: pitch, joint: torso_2_joint}
+    - {name: pitch, joint: torso_2_joint, max: 0.45}   # forward bends beyond this exceed torso_2's torque limit with the arms out
   manip:
     - {name: left_1, joint: arm_left_1_joint}
     - {name: left_2, joint: arm_left_2_joint}
