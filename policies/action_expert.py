@@ -131,7 +131,11 @@ class ActionExpert(nn.Module):
                           torch.cat([prefix.values[layer], v], 2), mask)
             attn = attn + blk.extra_attention(q, extra, layer)
             h = blk.finish(h, attn, gate, cond)
-        return h, cond, KVCache(tuple(keys), tuple(values), own_mask)
+        if not keys_only:
+            return h, cond, None
+        # contiguous once: every later denoising step attends to these cross-stage entries
+        return h, cond, KVCache(tuple(k.contiguous() for k in keys),
+                                tuple(v.contiguous() for v in values), own_mask)
 
     def forward(self, x: torch.Tensor, tau: torch.Tensor, prefix: KVCache,
                 extra: KVCache | None = None, cond_offset: torch.Tensor | None = None

@@ -110,7 +110,10 @@ def merge_heads(x: torch.Tensor) -> torch.Tensor:
 
 def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, key_mask: torch.Tensor
            ) -> torch.Tensor:
-    """Scaled dot-product attention; key_mask (B, Lk) or (B, Lq, Lk), True = attend."""
+    """Scaled dot-product attention; key_mask (B, Lk) or (B, Lq, Lk), True = attend.
+    An all-true mask is dropped (the unmasked kernel is faster; same result)."""
+    if bool(key_mask.all()):
+        return F.scaled_dot_product_attention(q, k, v)
     mask = key_mask[:, None, None, :] if key_mask.dim() == 2 else key_mask[:, None]
     return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
 
@@ -223,6 +226,9 @@ class PrefixEncoder(nn.Module):
         self.text = TextEncoder(cfg.language, cfg.width, cfg.vocab_size, cfg.max_text_tokens)
         self.state = StateTokenizer(state_dim, cfg.state_bins, cfg.state_range, cfg.width)
         self.type_embed = nn.Parameter(torch.zeros(3, cfg.width))  # image, text, state
+        self.vision = nn.ModuleList(  # image-only blocks before the joint prefix (SigLIP's role)
+            PrefixBlock(cfg.width, cfg.heads, self.head_dim, cfg.mlp_ratio)
+            for _ in range(cfg.vision_layers))
         self.blocks = nn.ModuleList(
             PrefixBlock(cfg.width, cfg.heads, self.head_dim, cfg.mlp_ratio)
             for _ in range(cfg.depth))
@@ -232,7 +238,11 @@ class PrefixEncoder(nn.Module):
         """Prefix tokens (B, L, width) and their valid mask (B, L)."""
         device = self.type_embed.device
         obs = as_batch_obs(obs, device)
-        img = self.image(obs["image"]) + self.type_embed[0]
+        img = self.image(obs["image"])
+        for blk in self.vision:
+            q, k, v = blk.qkv(img)
+            img = blk.finish(img, F.scaled_dot_product_attention(q, k, v))
+        img = img + self.type_embed[0]
         txt, txt_mask = self.text(obs["instruction"])
         txt = txt + self.type_embed[1]
         if obs["state"].shape[1] != self.state_dim:
@@ -255,7 +265,16 @@ class PrefixEncoder(nn.Module):
         for blk in self.blocks:
             q, k, v = blk.qkv(h)
             h = blk.finish(h, attend(q, k, v, mask))
-            keys.append(k)
-            values.append(v)
-        return KVCache(tuple(keys), tuple(values), mask, self.pooled(h, mask))
+            # contiguous copies once per chunk: every denoising step concatenates them
+            keys.append(k.contiguous())
+            values.append(v.contiguous())
+        features = self.pooled(h, mask)
+        if mask.shape[0] == 1 and not bool(mask.all()):
+            # one observation (the closed loop): drop the padded keys once, so no denoising
+            # step needs a mask (masked keys contribute nothing; same result)
+            keep = mask[0]
+            keys = [k[:, :, keep] for k in keys]
+            values = [v[:, :, keep] for v in values]
+            mask = mask[:, keep]
+        return KVCache(tuple(keys), tuple(values), mask, features)
 

@@ -1,4 +1,5 @@
-"""Frozen model configs with ``tiny`` (tests) and ``small`` (CPU training) presets.
+"""Frozen model configs with ``tiny`` (tests), ``small`` (CPU training) and, for the flow
+VLAs, ``base`` (pi0.5's prefix / expert proportions, see :meth:`FlowVLAConfig.base`) presets.
 
 The action layout and state dimension are not part of these configs: they come from the
 robot spec and are passed to the model constructor (and recorded in the checkpoint).
@@ -47,7 +48,9 @@ class FlowVLAConfig(_ConfigIO):
     depth: int = 4                    # layers of prefix and of action expert (layer-wise KV)
     heads: int = 4
     expert_width: int = 96
-    mlp_ratio: float = 2.0
+    mlp_ratio: float = 2.0            # prefix (and vision tower) MLP ratio
+    expert_mlp_ratio: float | None = None  # action expert MLP ratio (None: mlp_ratio)
+    vision_layers: int = 0            # ViT-style blocks over the image tokens (SigLIP's role)
     language: str = "learned"         # learned | minilm | auto (resolve before building)
     vocab_size: int = 1024
     max_text_tokens: int = 12
@@ -69,6 +72,22 @@ class FlowVLAConfig(_ConfigIO):
     def small(cls, **kw) -> "FlowVLAConfig":
         base = dict(horizon=100, image_size=96, image_downsamples=4, image_channels=48,
                     width=192, depth=4, heads=6, expert_width=128, vocab_size=2048,
+                    max_text_tokens=16)
+        return cls(**{**base, **kw})
+
+    @classmethod
+    def base(cls, **kw) -> "FlowVLAConfig":
+        """pi0.5's proportions at CPU size (about 9M parameters): a heavy vision-language
+        prefix (576 image tokens from a 192 px head image, a 2-layer ViT-style vision tower
+        in SigLIP's place, MLP ratio 8 as Gemma's 16384 / 2048) and a narrow action expert
+        (width 1/4 of the prefix, MLP ratio 4 as pi0's 300M expert). The prefix is computed
+        once per chunk and costs about 20 denoising steps of the expert, so HAF's 3 x 10
+        steps cost about 1.7x a 10-step sample here (1 CPU thread), against 3.3x for
+        ``small``, whose prefix costs under 2 steps. Training costs about 0.4 s per sample
+        on one CPU core (``small``: 0.04 s)."""
+        base = dict(horizon=100, image_size=192, image_downsamples=3, image_channels=48,
+                    width=256, depth=4, heads=4, expert_width=64, mlp_ratio=8.0,
+                    expert_mlp_ratio=4.0, vision_layers=2, vocab_size=2048,
                     max_text_tokens=16)
         return cls(**{**base, **kw})
 

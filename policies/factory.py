@@ -21,12 +21,13 @@ def config_class(kind: str) -> type:
 
 
 def make_config(kind: str, config: str | Mapping[str, Any] | Any = "tiny", **overrides):
-    """A config for ``kind`` from a preset name ("tiny" | "small" | "default"), a dict, or a
+    """A config for ``kind`` from a preset name ("tiny" | "small" | "default", and "base" for the flow VLAs), a dict, or a
     config object; ``overrides`` replace fields. ``language="auto"`` is resolved here."""
     cls = config_class(kind)
     if isinstance(config, str):
-        if config not in ("tiny", "small", "default"):
-            raise ValueError(f"unknown preset {config!r}: tiny | small | default")
+        presets = ("tiny", "small", "default") + (("base",) if hasattr(cls, "base") else ())
+        if config not in presets:
+            raise ValueError(f"unknown preset {config!r} for {kind}: {' | '.join(presets)}")
         cfg = cls() if config == "default" else getattr(cls, config)()
     elif isinstance(config, Mapping):
         cfg = cls.from_dict(dict(config))

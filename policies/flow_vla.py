@@ -48,7 +48,8 @@ class FlowVLA(ChunkPolicyMixin, nn.Module):
         self.backbone = backbone if backbone is not None else PrefixEncoder(cfg, state_dim)
         bb = self.backbone
         self.expert = ActionExpert(cfg.horizon, layout.dim, cfg.expert_width, bb.depth,
-                                   bb.heads, bb.head_dim, cfg.mlp_ratio)
+                                   bb.heads, bb.head_dim,
+                                   cfg.expert_mlp_ratio or cfg.mlp_ratio)
 
     # ------------------------------------------------------------------ core pieces
     def encode_prefix(self, obs: Obs) -> KVCache:

@@ -2,6 +2,8 @@
 
 import torch
 
+from policies.bench import wake_gates
+
 STATE_DIM = 6
 HORIZON = 16
 
@@ -28,8 +30,4 @@ def make_batch(layout, batch: int = 3, seed: int = 0) -> dict:
 def wake_zero_init(model: torch.nn.Module, seed: int = 0, std: float = 0.2) -> None:
     """Give zero-initialised modulations / gates random values, so tests exercise every
     path (an untrained adaLN-Zero expert ignores its conditioning)."""
-    g = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for name, p in model.named_parameters():
-            if "modulation" in name or "cache_gate" in name or "stage_embed" in name:
-                p.copy_(torch.randn(p.shape, generator=g) * std)
+    wake_gates(model, seed, std)

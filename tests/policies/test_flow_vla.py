@@ -96,3 +96,45 @@ def test_loss_uses_all_conditioning(layout):
                         ("instruction", lambda x: ["put the toy in the box"] * 3)):
         other = dict(batch, **{key: change(batch[key])})
         assert not torch.allclose(m.compute_loss(other, noise=noise, tau=tau)[0], base), key
+
+
+def test_single_observation_cache_drops_padding_and_matches_full_attention(layout):
+    m = tiny_flow(layout)
+    obs = make_obs(1)
+    obs["instruction"] = ["go"]  # short: most text positions are padding
+    full_len = m.backbone.embed_prefix(obs)[1].shape[1]
+    cache = m.encode_prefix(obs)
+    assert cache.length < full_len and bool(cache.key_mask.all())
+    g = lambda: torch.Generator().manual_seed(5)  # noqa: E731
+    a = m.sample_actions(obs, generator=g())
+    b = m.sample_actions(obs, generator=g(), use_prefix_cache=False)
+    assert torch.allclose(a, b, atol=1e-5, rtol=0)
+    # the compacted cache gives the same pooled features as a batch that keeps the padding
+    two = m.encode_prefix({k: (v * 2 if k == "instruction" else torch.cat([v, v]))
+                           for k, v in obs.items()})
+    assert torch.allclose(two.features[:1], cache.features, atol=1e-6)
+
+
+def test_vision_tower_and_expert_mlp_ratio_in_both_paths(layout):
+    torch.manual_seed(0)
+    m = FlowVLA(FlowVLAConfig.tiny(vision_layers=1, expert_mlp_ratio=3.0), layout, STATE_DIM)
+    wake_zero_init(m)
+    m.eval()
+    assert len(m.backbone.vision) == 1
+    assert m.expert.blocks[0].mlp[0].out_features == 3 * m.config.expert_width
+    obs = make_obs()
+    a = m.sample_actions(obs, generator=torch.Generator().manual_seed(1))
+    b = m.sample_actions(obs, generator=torch.Generator().manual_seed(1), use_prefix_cache=False)
+    assert torch.allclose(a, b, atol=1e-5, rtol=0)
+
+
+def test_base_preset_has_pi05_proportions(layout):
+    from policies.factory import build_policy
+    m = build_policy("flow", layout, 70, "base")
+    cfg = m.config
+    assert cfg.horizon == 100 and cfg.num_steps == 10 and cfg.vision_layers >= 1
+    assert cfg.expert_width * 4 <= cfg.width and cfg.mlp_ratio > (cfg.expert_mlp_ratio or 0)
+    prefix = sum(p.numel() for p in m.backbone.parameters())
+    expert = sum(p.numel() for p in m.expert.parameters())
+    assert prefix > 10 * expert and 3e6 < prefix + expert < 15e6
+    assert m.backbone.image.num_tokens == 576

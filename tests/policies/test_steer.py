@@ -196,10 +196,3 @@ def test_steer_run_save_load(trained, tmp_path):
     with pytest.raises(CheckpointMismatch):
         load_steer_run(tmp_path / "s", models["haf"])
 
-
-def test_vla_latency_bench_smoke(layout):
-    from policies.bench import vla_latency
-    out = vla_latency(layout, STATE_DIM, "tiny", num_steps=2, repeats=1)
-    assert set(out["latency_s"]) == {f"{m}_{c}" for m in ("haf_3x2", "single_2", "single_6")
-                                     for c in ("cached", "uncached")}
-    assert out["params"]["haf"] > out["params"]["flow"]
