@@ -21,8 +21,9 @@ def config_class(kind: str) -> type:
 
 
 def make_config(kind: str, config: str | Mapping[str, Any] | Any = "tiny", **overrides):
-    """A config for ``kind`` from a preset name ("tiny" | "small" | "default", and "base" for the flow VLAs), a dict, or a
-    config object; ``overrides`` replace fields. ``language="auto"`` is resolved here."""
+    """A config for ``kind`` from a preset name ("tiny" | "small" | "default", and "base"
+    for the flow VLAs), a dict, or a config object; ``overrides`` replace fields.
+    ``language="auto"`` is resolved here."""
     cls = config_class(kind)
     if isinstance(config, str):
         presets = ("tiny", "small", "default") + (("base",) if hasattr(cls, "base") else ())

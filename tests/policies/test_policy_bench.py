@@ -27,7 +27,8 @@ def test_bench_vla_keys_ratios_and_agreement(vla):
     # the cached and uncached samplers agree from the same noise
     assert max(vla["cached_vs_uncached_max_abs"].values()) < 1e-4
     p = vla["params"]
-    assert p["prefix"] + p["expert"] == p["flow"] and p["haf"] == p["flow"] + p["haf_extra"] > p["flow"]
+    assert p["prefix"] + p["expert"] == p["flow"]
+    assert p["haf"] == p["flow"] + p["haf_extra"] > p["flow"]
     assert vla["action_dim"] == 25 and vla["state_dim"] == 70 and vla["threads"] == 1
     assert vla["target"]["met"] == (vla["ratios"]["haf_3x10_over_single_10"] <= 1.6)
 
