@@ -48,6 +48,7 @@ class ControllerConfig:
     joint_speed_fraction: float = 0.9  # smoothed references move at most this fraction of v_max
     joint_acc_max: float = 10.0       # rad/s^2, acceleration cap of the smoothed joint references
     joint_speed_max: float = 1.5      # rad/s, absolute speed cap of the smoothed joint references
+    move_acc_max: tuple = (0.4, 0.3, 0.5)  # slew rates of vx, vy (m/s^2) and yaw rate (rad/s^2)
     weights: QpWeights | None = None
     walking: WalkingConfig | None = None
     # Joint-task weight per command group: the waist carries the upper body (40 kg on Talos),
@@ -97,6 +98,7 @@ class WholeBodyController:
         self.joint_smoother = ReferenceSmoother(q[7:], c.smoothing_omega, v_cap, c.joint_acc_max)
         self.height_smoother = ReferenceSmoother(np.zeros(1), c.smoothing_omega / 3.0, np.array([0.15]), 0.5)
         self.refs = QpReferences(joint_w=self._joint_weights())
+        self._move_vel = np.zeros(3)
 
     def _joint_weights(self) -> np.ndarray:
         """Per actuated joint: its command group's weight times the QP's joint weight (0: posture only)."""
@@ -134,7 +136,12 @@ class WholeBodyController:
         self.robot.update(q, v)
         t_model = (time.perf_counter() - t0) * 1e6
         a, b = self.layout.spec.group_slices()["move"]
-        self.planner.update(t, self._cmd[a:b], refs)  # CoM, pelvis heading, feet, contacts
+        move = self._cmd[a:b].copy()
+        # Velocity commands are slew-rate limited: a step in the stream becomes a short ramp.
+        step = np.asarray(self.config.move_acc_max) * dt
+        self._move_vel = self._move_vel + np.clip(move[:3] - self._move_vel, -step, step)
+        move[:3] = self._move_vel
+        self.planner.update(t, move, refs)  # CoM, pelvis heading, feet, contacts
         result = self.qp.solve(q, v, refs, model_updated=True)
         result.t_model_us = t_model
         self.last_result = result

@@ -80,6 +80,7 @@ class WalkingPlanner:
         self.last_plan: MpcPlan | None = None
         self.t_last_mpc = -np.inf
         self.steps_taken = 0
+        self.stand_since = 0.0                     # when the robot last came to a stand
         self.step_log: list[dict] = []             # completed footsteps, for studies
         self.mpc_log: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, predicted ZMP, predicted CoM)
         self.velocity = np.zeros(3)
@@ -139,6 +140,7 @@ class WalkingPlanner:
             if ph.role == "stop":
                 self.mode, self.phase, self.plan, self.last_plan = "stand", None, None, None
                 self.t_heading = None
+                self.stand_since = t
                 return
             target = self._next_target(ph.stance, walking)
             if target is None:          # the feet are already side by side: finish in the middle

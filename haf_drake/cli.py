@@ -14,7 +14,7 @@ DEMO_RECORD = "out/demo.html"
 
 def _common(p: argparse.ArgumentParser, *, scenario: bool = False) -> None:
     p.add_argument("--robot", default="talos", help="robot spec name (models/<robot>.yaml); default: talos")
-    p.add_argument("--seed", type=int, default=0, help="seed of the start-posture jitter; default: 0")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start-posture jitter and of random commands; default: 0")
     p.add_argument("--json", metavar="PATH", help="write machine-readable results to PATH")
     if scenario:
         p.add_argument("--scenario", default="stand",
@@ -24,9 +24,41 @@ def _common(p: argparse.ArgumentParser, *, scenario: bool = False) -> None:
         p.add_argument("--record", metavar="HTML", help="save a standalone Meshcat replay to HTML")
 
 
+def parse_seeds(text: str) -> list[int]:
+    """'0-9' or '0,3,5' -> a list of seeds."""
+    seeds = []
+    for part in text.split(","):
+        if "-" in part:
+            a, b = part.split("-", 1)
+            seeds += list(range(int(a), int(b) + 1))
+        elif part.strip():
+            seeds.append(int(part))
+    if not seeds:
+        raise ValueError(f"--seeds {text!r}: expected e.g. 0-9 or 0,3,5")
+    return seeds
+
+
+SEED_COLUMNS = ["seed", "fell", "fall_time_s", "distance_m", "steps", "velocity_tracking_rms", "yaw_tracking_rms",
+                "foot_slip_max_m", "qp_failures", "mpc_failures", "rtf"]
+
+
 def cmd_sim(args) -> int:
+    from tqdm import tqdm
+
     from .sim import run_scenario
 
+    if args.seeds:
+        runs = []
+        for seed in tqdm(parse_seeds(args.seeds), desc=f"{args.scenario} seeds"):
+            r, _ = run_scenario(args.scenario, robot=args.robot, duration=args.duration, seed=seed)
+            runs.append(r)
+        rows = [{**{k: r.get(k) for k in SEED_COLUMNS}, "qp_failures": r["qp"]["failures"],
+                 "mpc_failures": r["mpc"]["failures"]} for r in runs]
+        print_rows(rows, SEED_COLUMNS, title=f"sim {args.scenario}: {len(runs)} seeds")
+        print(f"falls: {sum(r['fell'] for r in runs)} of {len(runs)}")
+        write_json(args.json, {"scenario": args.scenario, "robot": args.robot, "falls": sum(r["fell"] for r in runs),
+                               "runs": runs})
+        return 0
     results, _ = run_scenario(args.scenario, robot=args.robot, duration=args.duration, seed=args.seed,
                               meshcat=args.meshcat, record=args.record, progress=True)
     print_table(results, title=f"sim {results['scenario']} ({results['robot']}, seed {args.seed})")
@@ -96,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Simulate a scripted scenario (models/scenarios) in Drake with the "
                                    "Pinocchio + OSQP whole-body controller in the loop.")
     _common(p, scenario=True)
+    p.add_argument("--seeds", help="run several seeds (e.g. 0-9 or 0,3,5) and print one row per seed")
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("demo", help="the upper-body demo, recorded to a Meshcat replay",

@@ -132,13 +132,15 @@ def locomotion_metrics(bundle, traj: dict, script: CommandScript | None, settle_
     out["mpc"] = {"solves": int(len(ms)), "failures": int(planner.mpc.failures),
                   "median_ms": float(np.median(ms)) if len(ms) else None,
                   "p99_ms": float(np.percentile(ms, 99)) if len(ms) else None}
-    # Standing still at the end: how far the pelvis and the feet moved over the last 4 s.
-    last = t >= t[-1] - 4.0
-    if planner.mode == "stand" and last.any():
-        first = np.argmax(last)
-        out["final_stand_drift_m"] = float(np.max(np.linalg.norm(Q[last, :2] - Q[first, :2], axis=1)))
-        soles = traj["soles"]
-        out["final_feet_moved_m"] = float(np.max(np.linalg.norm(soles[last][:, :, :2] - soles[first][:, :2], axis=-1)))
+    # Standing still after the last stop: how far the pelvis and the feet moved since then.
+    if planner.mode == "stand":
+        still = t >= planner.stand_since + 0.5
+        if still.any():
+            first = int(np.argmax(still))
+            out["stood_still_s"] = float(t[-1] - planner.stand_since)
+            out["final_stand_drift_m"] = float(np.max(np.linalg.norm(Q[still, :2] - Q[first, :2], axis=1)))
+            soles = traj["soles"]
+            out["final_feet_moved_m"] = float(np.max(np.linalg.norm(soles[still][:, :, :2] - soles[first][:, :2], axis=-1)))
     return out
 
 
