@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed-stamp
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,lang]'
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,lang,rl]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -27,6 +27,8 @@ bench: $(STAMP)
 	$(BIN)/haf-drake bench wbc --json results/bench_wbc.json
 	$(BIN)/haf-drake bench sim --json results/bench_sim.json
 	$(BIN)/haf-drake bench mpc --json results/bench_mpc.json
+	$(BIN)/haf-drake bench vla --json results/bench_vla.json
+	$(BIN)/haf-drake bench steer --json results/bench_steer.json
 
 clean-venv:
 	rm -rf $(VENV)

@@ -54,6 +54,9 @@ class ControllerConfig:
     # Joint-task weight per command group: the waist carries the upper body (40 kg on Talos),
     # so the QP must not bend it to chase a CoM error the legs can fix.
     group_weights: dict = field(default_factory=lambda: {"head": 1.0, "waist": 10.0, "manip": 1.0})
+    # Slower references for the waist: swinging 40 kg of upper body twists the stance foot.
+    group_speed_max: dict = field(default_factory=lambda: {"waist": 0.8})      # rad/s
+    group_acc_max: dict = field(default_factory=lambda: {"waist": 4.0})        # rad/s^2
 
 
 class WholeBodyController:
@@ -95,7 +98,14 @@ class WholeBodyController:
         """Start the reference smoothers at the measured configuration."""
         c = self.config
         v_cap = np.minimum(c.joint_speed_fraction * self.robot.v_max, c.joint_speed_max)
-        self.joint_smoother = ReferenceSmoother(q[7:], c.smoothing_omega, v_cap, c.joint_acc_max)
+        a_cap = np.full(self.robot.na, c.joint_acc_max)
+        spec = self.robot.spec
+        for ch in spec.channels:
+            if ch.joint is not None:
+                j = self.robot.joint_index[ch.joint]
+                v_cap[j] = min(v_cap[j], c.group_speed_max.get(ch.group, np.inf))
+                a_cap[j] = min(a_cap[j], c.group_acc_max.get(ch.group, np.inf))
+        self.joint_smoother = ReferenceSmoother(q[7:], c.smoothing_omega, v_cap, a_cap)
         self.height_smoother = ReferenceSmoother(np.zeros(1), c.smoothing_omega / 3.0, np.array([0.15]), 0.5)
         self.refs = QpReferences(joint_w=self._joint_weights())
         self._move_vel = np.zeros(3)

@@ -120,6 +120,7 @@ class WholeBodyQP:
                           verbose=False, eps_abs=eps, eps_rel=eps, max_iter=max_iter, polishing=False,
                           warm_starting=True, adaptive_rho=True, check_termination=10, scaling=0)
         self.failures = 0
+        self.relaxed_solves = 0       # ticks that needed the joint-limit rows relaxed
         self.last_tau = np.zeros(na)
         self._H = np.zeros((self.n, self.n))
         self._diag_a, self._diag_v = np.arange(6, nv), np.arange(nv)
@@ -339,6 +340,15 @@ class WholeBodyQP:
         t2 = time.perf_counter()
         self.solver.update(q=g, l=l, u=u, Px=Px, Ax=Ax)
         res = self.solver.solve(raise_error=False)
+        ok = res.info.status in ("solved", "solved inaccurate") and res.x is not None and bool(np.all(np.isfinite(res.x)))
+        if not ok:
+            # A joint racing to its limit may need more braking than the torque bounds allow: retry
+            # with the joint-limit rows relaxed (the simulator still enforces the limits).
+            self.relaxed_solves += 1
+            l2, u2 = l.copy(), u.copy()
+            l2[self.r_lim], u2[self.r_lim] = -INF, INF
+            self.solver.update(l=l2, u=u2)
+            res = self.solver.solve(raise_error=False)
         t3 = time.perf_counter()
 
         status = res.info.status

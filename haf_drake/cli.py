@@ -112,6 +112,16 @@ def cmd_bench(args) -> int:
     elif args.what == "mpc":
         results = bench.bench_mpc(args.robot, duration=args.duration or 8.0)
         title = "locomotion MPC solve"
+    elif args.what == "vla":
+        from .policy_bench import bench_vla
+
+        results = bench_vla(config=args.config, repeats=args.repeats, seed=args.seed)
+        title = f"VLA latency per chunk ({args.config})"
+    elif args.what == "steer":
+        from .policy_bench import bench_steer
+
+        results = bench_steer(config=args.config, repeats=args.repeats, seed=args.seed)
+        title = f"HAF-Steer timings ({args.config})"
     else:  # argparse restricts choices; kept for clarity
         raise ValueError(f"unknown benchmark {args.what!r}")
     print_table(results, title=title)
@@ -150,11 +160,18 @@ def build_parser() -> argparse.ArgumentParser:
                        description="wbc: QP tick split into model update, assembly and OSQP solve, next to "
                                    "Pinocchio's computeAllTerms. sim: closed-loop standing and walking real-time "
                                    "factors next to the same plant held by Drake's implicit joint PD. mpc: LIPM "
-                                   "MPC solve time while walking next to the QP tick of the same run.")
-    p.add_argument("what", choices=["wbc", "sim", "mpc"], help="what to measure")
+                                   "MPC solve time while walking next to the QP tick of the same run. vla: "
+                                   "latency per chunk of HAF-VLA (3 stages x 10 steps) vs single-stage 10 and 30 "
+                                   "steps, same backbone, with and without the prefix cache. steer: SAC updates/s, "
+                                   "flow inversion per chunk, actor time per decision, each next to a baseline.")
+    p.add_argument("what", choices=["wbc", "sim", "mpc", "vla", "steer"], help="what to measure")
     p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
     p.add_argument("--ticks", type=int, default=2000, help="wbc: number of QP ticks; default: 2000")
     p.add_argument("--duration", type=float, help="sim/mpc: simulated seconds; default: 5 (sim), 8 (mpc)")
+    p.add_argument("--config", default="base", choices=["tiny", "small", "base"],
+                   help="vla/steer: model preset; default: base (pi0.5-like proportions)")
+    p.add_argument("--repeats", type=int, default=10, help="vla/steer: timed repeats per variant; default: 10")
+    p.add_argument("--seed", type=int, default=0, help="vla/steer: seed; default: 0")
     p.add_argument("--json", metavar="PATH", help="write machine-readable results to PATH")
     p.set_defaults(func=cmd_bench)
     return parser

@@ -15,7 +15,8 @@ STANCE_FORCE_N = 50.0      # a sole carrying more than this is in stance
 
 def qp_stats(wbc: WholeBodyControllerSystem, controller: WholeBodyController) -> dict:
     ticks = np.array([t[1:5] for t in wbc.tick_log]) if wbc.tick_log else np.zeros((0, 4))
-    out = {"ticks": int(len(ticks)), "failures": int(controller.qp.failures)}
+    out = {"ticks": int(len(ticks)), "failures": int(controller.qp.failures),
+           "relaxed_joint_limit_solves": int(controller.qp.relaxed_solves)}
     if len(ticks):
         out.update(median_us=float(np.median(ticks[:, 0])), p99_us=float(np.percentile(ticks[:, 0], 99)),
                    model_median_us=float(np.median(ticks[:, 1])), assembly_median_us=float(np.median(ticks[:, 2])),
