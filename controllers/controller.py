@@ -109,6 +109,7 @@ class WholeBodyController:
         self.height_smoother = ReferenceSmoother(np.zeros(1), c.smoothing_omega / 3.0, np.array([0.15]), 0.5)
         self.refs = QpReferences(joint_w=self._joint_weights())
         self._move_vel = np.zeros(3)
+        self._i_vel = np.array([self.layout.index(n) for n in ("vx", "vy", "yaw_rate")])
 
     def _joint_weights(self) -> np.ndarray:
         """Per actuated joint: its command group's weight times the QP's joint weight (0: posture only)."""
@@ -149,7 +150,14 @@ class WholeBodyController:
         move = self._cmd[a:b].copy()
         # Velocity commands are slew-rate limited: a step in the stream becomes a short ramp.
         step = np.asarray(self.config.move_acc_max) * dt
-        self._move_vel = self._move_vel + np.clip(move[:3] - self._move_vel, -step, step)
+        target = move[:3]
+        # Each channel may sit at its limit, but not all at once: the combined demand stays inside
+        # the ellipsoid through the limits (a full-speed diagonal would need steps beyond reach).
+        lim = np.where(target >= 0, self.layout.high[self._i_vel], -self.layout.low[self._i_vel])
+        demand = float(np.linalg.norm(target / np.maximum(lim, 1e-9)))
+        if demand > 1.0:
+            target = target / demand
+        self._move_vel = self._move_vel + np.clip(target - self._move_vel, -step, step)
         move[:3] = self._move_vel
         self.planner.update(t, move, refs)  # CoM, pelvis heading, feet, contacts
         result = self.qp.solve(q, v, refs, model_updated=True)
