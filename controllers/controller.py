@@ -159,7 +159,7 @@ class WholeBodyController:
             target = target / demand
         self._move_vel = self._move_vel + np.clip(target - self._move_vel, -step, step)
         move[:3] = self._move_vel
-        self.planner.update(t, move, refs)  # CoM, pelvis heading, feet, contacts
+        self.planner.update(t, move, refs, heading_rate=float(self._cmd[self._i_vel[2]]))  # CoM, heading, feet, contacts
         result = self.qp.solve(q, v, refs, model_updated=True)
         result.t_model_us = t_model
         self.last_result = result

@@ -48,6 +48,8 @@ class WalkingConfig:
     load_time: float = 0.05          # s to load a foot that just landed
     landing_depth: float = 0.002     # aim this far below the ground so touchdown is certain
     move_threshold: float = 0.02     # |v| (m/s or rad/s) below which a walk command means stop
+    adjust_fraction: float = 0.5     # capture-point step adjustment during the first half of a swing
+    adjust_deadband: tuple = (0.10, 0.05)  # m beyond the sole before a step is moved (not in nominal gaits)
 
 
 def _yaw_of(R: np.ndarray) -> float:
@@ -81,6 +83,7 @@ class WalkingPlanner:
         self.t_last_mpc = -np.inf
         self.steps_taken = 0
         self.stand_since = 0.0                     # when the robot last came to a stand
+        self.adjusted_steps = 0                    # swings whose landing the capture point moved
         self.step_log: list[dict] = []             # completed footsteps, for studies
         self.mpc_log: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, predicted ZMP, predicted CoM)
         self.velocity = np.zeros(3)
@@ -99,8 +102,11 @@ class WalkingPlanner:
         vx, vy, wz, _, walk = move
         return walk >= 0.5 and max(abs(vx), abs(vy), abs(wz)) > self.cfg.move_threshold
 
-    def update(self, t: float, move: np.ndarray, refs: QpReferences) -> None:
-        """Advance the gait to time t under the command's move group; fill the QP references."""
+    def update(self, t: float, move: np.ndarray, refs: QpReferences, heading_rate: float | None = None) -> None:
+        """Advance the gait to time t under the command's move group; fill the QP references.
+
+        `heading_rate` (default: the move group's yaw rate) is what the commanded heading
+        integrates; the controller passes the unsmoothed command so a turn ends where commanded."""
         self.velocity = np.asarray(move[:3], dtype=float)
         walking = self.wants_to_walk(move)
         if self.mode == "stand":
@@ -110,13 +116,15 @@ class WalkingPlanner:
                 self._stand_refs(refs)
                 return
         if walking and self.t_heading is not None:
-            self.heading += self.velocity[2] * (t - self.t_heading)   # the commanded heading, integrated
+            rate = self.velocity[2] if heading_rate is None else heading_rate
+            self.heading += rate * (t - self.t_heading)   # the commanded heading, integrated
         self.t_heading = t
         self._advance(t, walking)
         if self.mode == "stand":
             self._stand_refs(refs)
             return
         if t - self.t_last_mpc >= self.cfg.mpc_period - 1e-9 or self.plan is None:
+            self._adjust_step(t)
             self._solve_mpc(t)
         self._walk_refs(t, refs)
 
@@ -234,6 +242,33 @@ class WalkingPlanner:
             s = min(1.0, max(0.0, (ts - ph.t0) / max(ph.t1 - ph.t0, 1e-6)))
             zref = (1 - s) * origin + s * feet[ph.stance].xy
         return SupportSample(n, b, zref)
+
+    def _adjust_step(self, t: float) -> None:
+        """Capture-point step adjustment: early in a swing, if the capture point predicted at
+        touchdown falls well outside the landing sole (beyond a deadband that nominal gaits stay
+        inside), move the landing by the excess (within the step limits)."""
+        ph, cfg = self.phase, self.cfg
+        if ph is None or ph.kind != "ss" or t - ph.t0 > cfg.adjust_fraction * (ph.t1 - ph.t0):
+            return
+        c, dc, _ = self.robot.com()
+        omega = np.sqrt(9.81 / max(0.3, c[2] - self.ground_z))
+        stance = self.feet[ph.stance].xy
+        xi = c[:2] + dc[:2] / omega
+        xi_td = stance + (xi - stance) * np.exp(omega * (ph.t1 - t))
+        R = rot2(ph.target.yaw)
+        e = R.T @ (xi_td - ph.target.xy)
+        hx, hy = self.half_size[0] + cfg.adjust_deadband[0], self.half_size[1] + cfg.adjust_deadband[1]
+        excess = e - np.clip(e, [-hx, -hy], [hx, hy])
+        if not np.any(excess):
+            return
+        moved = ph.target.xy + R @ excess
+        raw = Footstep(ph.target.side, float(moved[0]), float(moved[1]), ph.target.yaw)
+        target = self.footsteps.clamp(self.feet[ph.stance], *self.feet[ph.stance].to_local(raw))
+        if np.linalg.norm(target.xy - ph.target.xy) < 1e-4:
+            return
+        self.adjusted_steps += 1
+        ph.target = target
+        self.swing.end = target
 
     def _solve_mpc(self, t: float) -> None:
         robot = self.robot

@@ -122,6 +122,7 @@ def locomotion_metrics(bundle, traj: dict, script: CommandScript | None, settle_
     inside = (t > t[0] + period) & (t < t[-1] - period)
     walking = (C[:, iwalk] >= 0.5) & settled[:, ix] & settled[:, iy] & settled[:, iw] & inside
     out = {"distance_m": float(np.linalg.norm(Q[-1, :2] - Q[0, :2])), "steps": int(planner.steps_taken),
+           "adjusted_steps": int(planner.adjusted_steps),
            "final_yaw_deg": float(np.degrees(yaw[-1] - yaw[0])), "clamped_steps": int(planner.footsteps.clamped_steps)}
     if walking.any():
         ev = v_head[walking] - C[walking][:, [ix, iy]]
