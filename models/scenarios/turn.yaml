@@ -1,7 +1,7 @@
 name: turn
 description: Turn 90 degrees in place (0.25 rad/s for 2 pi / 0.25 / 4 s), stop, stand still for 5 s.
 robot: talos
-duration: 14.5
+duration: 16.0
 settle_s: 2.0
 commands:
   - {channel: move.walk, kind: step, t: 1.0, value: 1.0}

@@ -1,7 +1,7 @@
 name: walk_forward
 description: Walk forward at 0.3 m/s for 12 s, stop, stand still for 5 s.
 robot: talos
-duration: 19.0
+duration: 20.5
 settle_s: 2.0
 commands:
   - {channel: move.walk, kind: step, t: 1.0, value: 1.0}

@@ -1,7 +1,7 @@
 name: walk_side
 description: Side-step to the left at 0.12 m/s for 10 s, stop, stand still for 5 s.
 robot: talos
-duration: 17.5
+duration: 19.0
 settle_s: 2.0
 commands:
   - {channel: move.walk, kind: step, t: 1.0, value: 1.0}
