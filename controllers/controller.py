@@ -84,6 +84,7 @@ class WholeBodyController:
         self._raw_cmd: np.ndarray | None = None     # last command received, and what it became
         self._cmd = self._target = None
         self.i_height = spec.channel_index("pelvis_height")
+        self._move_slice = slice(*spec.group_slices()["move"])
         self.pelvis_z_nominal = self._nominal_pelvis_height()
         self.joint_smoother: ReferenceSmoother | None = None
         self.height_smoother: ReferenceSmoother | None = None
@@ -146,8 +147,7 @@ class WholeBodyController:
         t0 = time.perf_counter()
         self.robot.update(q, v)
         t_model = (time.perf_counter() - t0) * 1e6
-        a, b = self.layout.spec.group_slices()["move"]
-        move = self._cmd[a:b].copy()
+        move = self._cmd[self._move_slice].copy()
         # Velocity commands are slew-rate limited: a step in the stream becomes a short ramp.
         step = np.asarray(self.config.move_acc_max) * dt
         target = move[:3]

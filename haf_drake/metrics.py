@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pinocchio as pin
 
@@ -9,6 +11,9 @@ from controllers.controller import WholeBodyController
 
 from .scenario import CommandScript
 from .wbc_system import WholeBodyControllerSystem
+
+if TYPE_CHECKING:
+    from .sim import SimBundle
 
 STANCE_FORCE_N = 50.0      # a sole carrying more than this is in stance
 

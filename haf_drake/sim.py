@@ -7,7 +7,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 from pydrake.systems.primitives import VectorLogSink
@@ -17,7 +16,7 @@ from controllers.controller import ControllerConfig, WholeBodyController
 
 from .contact_log import FootContactLogger
 from .metrics import foot_slip, locomotion_metrics, logged_trajectories, qp_stats, tracking_metrics
-from .plant import PlantConfig, RobotHandles, add_robot_plant, nominal_state
+from .plant import PlantConfig, RobotHandles, add_robot_plant
 from .robots import load_robot_spec
 from .scenario import CommandScript, Scenario, load_scenario
 from .sources import PushSource, ScriptedCommandSource

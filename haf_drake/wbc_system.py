@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from controllers.controller import WholeBodyController
 
