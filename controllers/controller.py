@@ -79,6 +79,7 @@ class WholeBodyController:
         self._joint_idx = np.array([j for _, j in joint_ch] + [j for _, j, _ in grip_ch], dtype=int)
         self._scale = np.array([1.0] * len(joint_ch) + [g.open - g.closed for _, _, g in grip_ch])
         self._offset = np.array([0.0] * len(joint_ch) + [g.closed for _, _, g in grip_ch])
+        self._cmd_group = [spec.channels[i].group for i in self._cmd_idx]
         self.commanded_joints = np.zeros(robot.na, bool)
         self.commanded_joints[self._joint_idx] = True
         self._raw_cmd: np.ndarray | None = None     # last command received, and what it became
@@ -100,12 +101,9 @@ class WholeBodyController:
         c = self.config
         v_cap = np.minimum(c.joint_speed_fraction * self.robot.v_max, c.joint_speed_max)
         a_cap = np.full(self.robot.na, c.joint_acc_max)
-        spec = self.robot.spec
-        for ch in spec.channels:
-            if ch.joint is not None:
-                j = self.robot.joint_index[ch.joint]
-                v_cap[j] = min(v_cap[j], c.group_speed_max.get(ch.group, np.inf))
-                a_cap[j] = min(a_cap[j], c.group_acc_max.get(ch.group, np.inf))
+        for j, group in zip(self._joint_idx, self._cmd_group):
+            v_cap[j] = min(v_cap[j], c.group_speed_max.get(group, np.inf))
+            a_cap[j] = min(a_cap[j], c.group_acc_max.get(group, np.inf))
         self.joint_smoother = ReferenceSmoother(q[7:], c.smoothing_omega, v_cap, a_cap)
         self.height_smoother = ReferenceSmoother(np.zeros(1), c.smoothing_omega / 3.0, np.array([0.15]), 0.5)
         self.refs = QpReferences(joint_w=self._joint_weights())
@@ -114,12 +112,8 @@ class WholeBodyController:
 
     def _joint_weights(self) -> np.ndarray:
         """Per actuated joint: its command group's weight times the QP's joint weight (0: posture only)."""
-        spec, robot = self.robot.spec, self.robot
-        w = np.zeros(robot.na)
-        for ch in spec.channels:
-            joint = ch.joint or (spec.grippers[ch.gripper].joint if ch.gripper else None)
-            if joint is not None:
-                w[robot.joint_index[joint]] = self.config.group_weights.get(ch.group, 1.0) * self.qp.w.joint_w
+        w = np.zeros(self.robot.na)
+        w[self._joint_idx] = [self.config.group_weights.get(g, 1.0) * self.qp.w.joint_w for g in self._cmd_group]
         return w
 
     def joint_targets(self, cmd: np.ndarray) -> np.ndarray:

@@ -114,6 +114,8 @@ class WholeBodyQP:
         self.r_lim = slice(r, r + na); r += na
         self.r_fric = slice(r, r + 5 * self.nc); r += 5 * self.nc
         self.m = r
+        nk = 3 * len(self.corners)  # force variables of one sole
+        self.force_cols = {side: nv + nk * k + np.arange(nk) for k, side in enumerate(self.sides)}
         self._build_pattern()
         self.solver = osqp.OSQP()
         self.solver.setup(self.P0, np.zeros(self.n), self.A0, -np.ones(self.m), np.ones(self.m),
@@ -127,17 +129,15 @@ class WholeBodyQP:
         self._diag_f = np.arange(nv, self.n)
         self._fz_rows = [self.r_fric.start + 5 * len(self.corners) * k + 4 + 5 * np.arange(len(self.corners))
                          for k in range(len(self.sides))]
-        self._force_cols_cache = {s: self._force_cols(s) for s in self.sides}
         self._g = np.zeros(self.n)
 
     # -- sparsity -------------------------------------------------------------------------
-    def _structural_masks(self) -> tuple[np.ndarray, np.ndarray]:
-        """Entries of M and of the stacked Jacobians that can be non-zero (union over random states)."""
+    def _structural_masks(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Entries of M and of each sole Jacobian that can be non-zero (union over random states)."""
         rng = np.random.default_rng(0)
         model, data = self.robot.model, self.robot.data
         m_mask = np.zeros((self.nv, self.nv), bool)
-        j_mask = np.zeros((6, self.nv), bool)
-        jf = {}
+        jf = {side: np.zeros((6, self.nv), bool) for side in self.sides}
         for _ in range(3):
             q = pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))
             q[3:7] = pin.Quaternion(pin.SE3.Random().rotation).coeffs()
@@ -147,14 +147,12 @@ class WholeBodyQP:
             M = np.triu(data.M) + np.triu(data.M, 1).T
             m_mask |= np.abs(M) > 0
             for side, foot in self.robot.spec.feet.items():
-                jf.setdefault(side, np.zeros((6, self.nv), bool))
                 jf[side] |= np.abs(self.robot.frame_jacobian(foot.sole_frame)) > 0
-        self._foot_masks = jf
-        return m_mask, j_mask
+        return m_mask, jf
 
     def _build_pattern(self) -> None:
         nv, na = self.nv, self.na
-        m_mask, _ = self._structural_masks()
+        m_mask, foot_masks = self._structural_masks()
         # P: dense ddq block (tasks couple everything), diagonal force block.
         P = np.zeros((self.n, self.n), bool)
         P[:nv, :nv] = True
@@ -164,11 +162,11 @@ class WholeBodyQP:
         A[self.r_dyn, :nv] = m_mask[:6]
         A[self.r_tau, :nv] = m_mask[6:]
         for k, side in enumerate(self.sides):
-            cols = self._force_cols(side)
-            foot_cols = self._foot_masks[side].any(axis=0)
+            cols = self.force_cols[side]
+            foot_cols = foot_masks[side].any(axis=0)
             A[self.r_dyn, cols] = True
             A[self.r_tau, cols] = np.repeat(foot_cols[6:, None], len(cols), axis=1)
-            A[6 + 6 * k: 12 + 6 * k, :nv] = self._foot_masks[side]
+            A[6 + 6 * k: 12 + 6 * k, :nv] = foot_masks[side]
         A[self.r_lim, 6:nv] = np.eye(na, dtype=bool)
         for c in range(self.nc):
             fx, fy, fz = nv + 3 * c, nv + 3 * c + 1, nv + 3 * c + 2
@@ -206,11 +204,6 @@ class WholeBodyQP:
     def _csc_index(M: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray]:
         cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
         return M.indices.copy(), cols
-
-    def _force_cols(self, side: str) -> np.ndarray:
-        k = self.sides.index(side)
-        start = self.nv + 3 * len(self.corners) * k
-        return np.arange(start, start + 3 * len(self.corners))
 
     # -- the tick -------------------------------------------------------------------------
     def solve(self, q: np.ndarray, v: np.ndarray, refs: QpReferences, *, model_updated: bool = False) -> QpResult:
@@ -256,7 +249,7 @@ class WholeBodyQP:
         A, l, u = self.A_dense, self.l, self.u
         Jc_all = []
         for k, (side, foot) in enumerate(robot.spec.feet.items()):
-            cols = self._force_cols_cache[side]
+            cols = self.force_cols[side]
             frame = foot.sole_frame
             J_F = robot.frame_jacobian(frame)
             R_WF = robot.frame_pose(frame).rotation

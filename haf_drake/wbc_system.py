@@ -39,8 +39,6 @@ class WholeBodyControllerSystem(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("actuation", self._u)
         self.tick_log: list[tuple[float, float, float, float, bool]] = []  # t, model, assembly, solve (us), ok
-        self.force_log: list[tuple[float, np.ndarray]] = []
-        self.log_forces = False
         self.record_inputs = False
         self.inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (q, v, command) per tick
 
@@ -55,6 +53,4 @@ class WholeBodyControllerSystem(LeafSystem):
         wall = (time.perf_counter() - t0) * 1e6
         r = self.controller.last_result
         self.tick_log.append((context.get_time(), wall, r.t_model_us, r.t_assembly_us, r.t_solve_us, r.ok))
-        if self.log_forces:
-            self.force_log.append((context.get_time(), r.forces.copy()))
         discrete_state.set_value(self._u, self.state_map.pin_torque_to_actuation(tau))
