@@ -80,6 +80,9 @@ class WholeBodyController:
         self._scale = np.array([1.0] * len(joint_ch) + [g.open - g.closed for _, _, g in grip_ch])
         self._offset = np.array([0.0] * len(joint_ch) + [g.closed for _, _, g in grip_ch])
         self._cmd_group = [spec.channels[i].group for i in self._cmd_idx]
+        # Grippers are servos in the plant (position-controlled, effort-limited): the QP plans their
+        # motion with the arm but sends them no torque; `servo_targets()` is what they track.
+        self.gripper_joints = np.array([robot.joint_index[g.joint] for g in spec.grippers.values()], dtype=int)
         self.commanded_joints = np.zeros(robot.na, bool)
         self.commanded_joints[self._joint_idx] = True
         self._raw_cmd: np.ndarray | None = None     # last command received, and what it became
@@ -157,4 +160,11 @@ class WholeBodyController:
         result = self.qp.solve(q, v, refs, model_updated=True)
         result.t_model_us = t_model
         self.last_result = result
-        return result.tau
+        tau = result.tau.copy()
+        tau[self.gripper_joints] = 0.0
+        return tau
+
+    def servo_targets(self) -> np.ndarray:
+        """Position targets of the servo joints (the grippers), in actuated-joint order."""
+        target = self.robot.q_nominal[7:].copy() if self._target is None else self._target.copy()
+        return target

@@ -31,19 +31,24 @@ class StateMap:
 
     def __init__(self, plant: MultibodyPlant, robot: RobotModel, instance: ModelInstanceIndex):
         self.plant, self.robot, self.instance = plant, robot, instance
+        # Indices are local to the robot instance's state (other instances, e.g. task objects,
+        # may share the plant): global coordinate -> position within the instance's vector.
+        nq, nv = plant.num_positions(), plant.num_velocities()
+        local_q = {int(g): i for i, g in enumerate(plant.GetPositionsFromArray(instance, np.arange(nq, dtype=float)))}
+        local_v = {int(g): i for i, g in enumerate(plant.GetVelocitiesFromArray(instance, np.arange(nv, dtype=float)))}
         base = plant.GetBodyByName(robot.spec.base_body, instance)
         if not base.is_floating_base_body():
             raise ValueError(f"{robot.spec.base_body} is not a floating body in the Drake plant")
-        self.base_q0 = base.floating_positions_start()
-        self.base_v0 = base.floating_velocities_start_in_v()
-        self.nq_drake, self.nv_drake = plant.num_positions(), plant.num_velocities()
+        self.base_q0 = local_q[base.floating_positions_start()]
+        self.base_v0 = local_v[base.floating_velocities_start_in_v()]
+        self.nq_drake, self.nv_drake = plant.num_positions(instance), plant.num_velocities(instance)
         drake_q, drake_v, pin_q, pin_v = [], [], [], []
         for j in robot.joints:
             joint = plant.GetJointByName(j.name, instance)
             if joint.num_positions() != 1:
                 raise ValueError(f"joint {j.name} has {joint.num_positions()} positions in Drake")
-            drake_q.append(joint.position_start())
-            drake_v.append(joint.velocity_start())
+            drake_q.append(local_q[joint.position_start()])
+            drake_v.append(local_v[joint.velocity_start()])
             pin_q.append(j.idx_q)
             pin_v.append(j.idx_v)
         self.drake_q, self.drake_v = np.array(drake_q), np.array(drake_v)

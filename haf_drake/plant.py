@@ -11,7 +11,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
     AddMultibodyPlant, CoulombFriction, MultibodyPlant, MultibodyPlantConfig,
 )
-from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.multibody.tree import JointActuatorIndex, ModelInstanceIndex, PdControllerGains
 from pydrake.systems.framework import DiagramBuilder
 
 from controllers.model import RobotModel
@@ -29,6 +29,8 @@ class PlantConfig:
     contact_approximation: str = "lagged"   # SAP-family: sap | similar | lagged
     ground_friction: float = 1.0
     ground_stiffness: float = 2.0e5
+    gripper_kp: float = 20.0      # Nm/rad; saturates at the joint's effort limit
+    gripper_kd: float = 0.2       # Nm s/rad
 
 
 @dataclass
@@ -64,7 +66,14 @@ def add_robot_plant(builder: DiagramBuilder, spec: RobotSpec, config: PlantConfi
     urdf = str(prepare_urdf(spec))
     (instance,) = Parser(plant, scene_graph).AddModels(urdf)
     add_ground(plant, config)
-    robot = RobotModel(urdf, spec)
+    robot = RobotModel(str(prepare_urdf(spec, variant="pinocchio")), spec)
+    # The grippers are position servos (Drake's implicit PD, clamped to the effort limit): a
+    # closed command squeezes with the joint's full effort, whatever the object's width.
+    gripper_joints = {g.joint for g in spec.grippers.values()}
+    for k in range(plant.num_actuators()):  # (the per-instance index list is empty before Finalize)
+        actuator = plant.get_mutable_joint_actuator(JointActuatorIndex(k))
+        if actuator.joint().name() in gripper_joints:
+            actuator.set_controller_gains(PdControllerGains(p=config.gripper_kp, d=config.gripper_kd))
     handles = RobotHandles(plant, scene_graph, instance, robot, None, urdf)  # type: ignore[arg-type]
     if finalize:
         finalize_robot_plant(handles)

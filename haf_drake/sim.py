@@ -57,7 +57,8 @@ def build_closed_loop(spec_name: str, command_system, *, plant_config: PlantConf
     wbc = builder.AddSystem(WholeBodyControllerSystem(controller, handles.state_map, controller.config.dt))
     plant = handles.plant
     builder.Connect(plant.get_state_output_port(handles.instance), wbc.state_port)
-    builder.Connect(wbc.get_output_port(), plant.get_actuation_input_port(handles.instance))
+    builder.Connect(wbc.get_output_port(0), plant.get_actuation_input_port(handles.instance))
+    builder.Connect(wbc.servo_port, plant.get_desired_state_input_port(handles.instance))
     source = builder.AddSystem(command_system(layout))
     builder.Connect(source.get_output_port(0), wbc.command_port)
     if pushes:

@@ -3,7 +3,9 @@
 The example-robot-data Talos URDF needs four fixes before Drake loads and shows it:
   * mesh collisions are dropped (Drake's convex hulls reject STL) and primitive contact
     geometry is added instead: corner spheres under each sole, boxes on the fingertips;
-  * `<mimic>` tags on fixed joints are removed (Drake refuses them);
+  * the gripper linkage's `<mimic>` joints, fixed in the source, become revolute followers of
+    the gripper joint (Drake couples them, SAP only), so the fingers really close; the
+    Pinocchio variant keeps them fixed (the controller commands only the gripper joint);
   * every non-fixed joint gets a transmission, so every commanded joint is actuated;
   * STL visuals are converted to OBJ in the local cache (Drake's renderer does not draw STL).
 The converted meshes are licensed CC BY-NC-ND with the robot: they stay in the cache.
@@ -19,7 +21,7 @@ from controllers.robot_spec import RobotSpec
 
 from .paths import cache_dir, example_robot_data_dir
 
-PREP_VERSION = "4"  # bump when the preparation changes, to refresh caches
+PREP_VERSION = "5"  # bump when the preparation changes, to refresh caches
 CONTACT_STIFFNESS = 2.0e5      # N/m per corner sphere
 CONTACT_DISSIPATION = 0.01     # s, SAP relaxation-like Hunt-Crossley dissipation
 FOOT_FRICTION = 1.0
@@ -92,15 +94,21 @@ def _sole_offset(root: ET.Element, spec: RobotSpec, side: str) -> tuple[float, f
     raise ValueError(f"sole frame {foot.sole_frame!r} not found in the URDF")
 
 
-def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True) -> Path:
-    """Return the path of a Drake-ready URDF for `spec`, building it (and its OBJ meshes) once."""
+def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True, variant: str = "drake") -> Path:
+    """Return the path of a prepared URDF for `spec`, building it (and its OBJ meshes) once.
+
+    `variant="drake"` has the moving finger linkage (mimic followers); `variant="pinocchio"` has
+    the same bodies with those followers fixed, which is the model the controller uses.
+    """
+    if variant not in ("drake", "pinocchio"):
+        raise ValueError(f"unknown URDF variant {variant!r}; valid: drake, pinocchio")
     robots_dir = example_robot_data_dir()
     src = robots_dir / spec.urdf
     if not src.exists():
         raise FileNotFoundError(f"robot spec {spec.name!r} names {spec.urdf}, not found under {robots_dir}")
-    key = hashlib.sha1(f"{PREP_VERSION}|{src.read_bytes().hex()[:4096]}|{spec}|{convert_meshes}".encode()).hexdigest()[:12]
+    key = hashlib.sha1(f"{PREP_VERSION}|{src.read_bytes().hex()[:4096]}|{spec}|{convert_meshes}|{variant}".encode()).hexdigest()[:12]
     out_dir = cache_dir() / "robots" / spec.name
-    out = out_dir / f"{spec.name}_{key}.urdf"
+    out = out_dir / f"{spec.name}_{variant}_{key}.urdf"
     if out.exists():
         return out
 
@@ -139,8 +147,11 @@ def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True) -> Path:
             del dynamics.attrib["friction"]  # Drake models no joint friction; keep both models alike
         mimic = joint.find("mimic")
         if mimic is not None and joint.get("type") == "fixed":
+            if variant == "drake":
+                joint.set("type", "revolute")   # a passive follower: coupled, not actuated
+                continue
             joint.remove(mimic)
-        if joint.get("type") != "fixed":
+        if joint.get("type") != "fixed" and mimic is None:
             name = joint.get("name")
             trans = ET.SubElement(root, "transmission", name=f"{name}_trans")
             ET.SubElement(trans, "type").text = "transmission_interface/SimpleTransmission"

@@ -24,6 +24,8 @@ class WholeBodyControllerSystem(LeafSystem):
         input  `robot_state`: the robot instance's Drake state [q; v].
         input  `command`: the whole-body command vector (robot spec layout).
         output `actuation`: joint torques in the instance's actuator order (zero-order hold).
+        output `servo_desired_state`: [q_des; v_des] in actuator order for the plant's
+            PD-controlled actuators (the grippers); Drake ignores the other entries.
     """
 
     def __init__(self, controller: WholeBodyController, state_map: StateMap, period: float = 0.002):
@@ -38,6 +40,9 @@ class WholeBodyControllerSystem(LeafSystem):
         self._u = self.DeclareDiscreteState(na)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("actuation", self._u)
+        servo0 = np.concatenate([state_map.pin_torque_to_actuation(controller.servo_targets()), np.zeros(na)])
+        self._servo = self.DeclareDiscreteState(servo0)
+        self.servo_port = self.DeclareStateOutputPort("servo_desired_state", self._servo)
         self.tick_log: list[tuple[float, float, float, float, bool]] = []  # t, model, assembly, solve (us), ok
         self.record_inputs = False
         self.inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (q, v, command) per tick
@@ -54,3 +59,5 @@ class WholeBodyControllerSystem(LeafSystem):
         r = self.controller.last_result
         self.tick_log.append((context.get_time(), wall, r.t_model_us, r.t_assembly_us, r.t_solve_us, r.ok))
         discrete_state.set_value(self._u, self.state_map.pin_torque_to_actuation(tau))
+        q_servo = self.state_map.pin_torque_to_actuation(self.controller.servo_targets())
+        discrete_state.set_value(self._servo, np.concatenate([q_servo, np.zeros_like(q_servo)]))

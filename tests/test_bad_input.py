@@ -47,7 +47,7 @@ def test_invalid_yaml_and_unknown_channel(tmp_path):
     from haf_drake.urdf_prep import prepare_urdf
 
     spec = load_robot_spec("talos")
-    layout = CommandLayout.for_robot(RobotModel(prepare_urdf(spec), spec))
+    layout = CommandLayout.for_robot(RobotModel(prepare_urdf(spec, variant="pinocchio"), spec))
     with pytest.raises(SpecError, match="head.roll.*head.pan"):
         CommandScript(scenario, layout)
 

@@ -77,7 +77,7 @@ def test_out_of_range_and_nan_move_commands_are_clamped_with_a_warning(caplog):
     from haf_drake.urdf_prep import prepare_urdf
 
     spec = load_robot_spec("talos")
-    layout = CommandLayout.for_robot(RobotModel(prepare_urdf(spec), spec))
+    layout = CommandLayout.for_robot(RobotModel(prepare_urdf(spec, variant="pinocchio"), spec))
     sanitize = CommandSanitizer(layout)
     cmd = layout.nominal.copy()
     cmd[layout.index("vx")] = 3.0

@@ -15,7 +15,7 @@ from haf_drake.urdf_prep import prepare_urdf
 @pytest.fixture(scope="module")
 def robot():
     spec = load_robot_spec("talos")
-    return RobotModel(prepare_urdf(spec), spec)
+    return RobotModel(prepare_urdf(spec, variant="pinocchio"), spec)
 
 
 def standing_refs(robot, **kw):
