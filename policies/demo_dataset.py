@@ -1,0 +1,299 @@
+"""Torch dataset over LeRobot v3 demonstration folders (torch + numpy + pyarrow + PyAV).
+
+Items follow the training contract of :mod:`policies.synthetic` (consumed by
+:mod:`policies.train`): {"image": uint8 (H,W,3), "state": float32 (S,), "instruction": str,
+"actions": float32 (horizon, A), "action_mask": bool (horizon,), "episode_index": int,
+"frame_index": int}. The chunk starts at the item's frame; past the episode end it repeats
+the last action and the mask is False (as LeRobot pads).
+
+State, action and task columns of every episode are loaded at construction; each episode's
+video is decoded whole on first use and kept in an LRU cache bounded by ``cache_bytes``.
+Use :meth:`DemoDataset.compute_normalizer` rather than ``normalize.compute_stats`` on this
+dataset: it gives the same statistics from the parquet data without decoding any video.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import av
+import numpy as np
+import pyarrow.parquet as pq
+from torch.utils.data import Dataset
+
+from .normalize import FeatureStats, Normalizer
+
+STATE_KEY, ACTION_KEY = "observation.state", "action"
+INDEX_KEYS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"cannot read {path}: {e}") from None
+
+
+def _vector(table, key: str) -> np.ndarray:
+    """list<float> column -> (N, D) float32."""
+    col = table.column(key).combine_chunks()
+    flat = col.flatten().to_numpy(zero_copy_only=False).astype(np.float32)
+    return flat.reshape(len(col), -1)
+
+
+def decode_video(path: Path, start: float, stop: float, fps: float) -> np.ndarray:
+    """RGB frames (T,H,W,3) of ``path`` whose timestamps lie in [start, stop)."""
+    tol = 0.5 / fps
+    with av.open(str(path)) as c:
+        stream = c.streams.video[0]
+        stream.thread_type = "AUTO"
+        frames = [f.to_ndarray(format="rgb24") for f in c.decode(stream)
+                  if start - tol <= f.time < stop - tol]
+    return np.stack(frames) if frames else np.zeros((0, 0, 0, 3), np.uint8)
+
+
+def _weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> np.ndarray:
+    """Per-column weighted quantile (inverted CDF) of (N, D) samples with weights (N,)."""
+    order = np.argsort(x, axis=0, kind="stable")
+    cw = np.cumsum(w[order], axis=0)
+    k = np.minimum((cw < q * cw[-1]).sum(0), len(x) - 1)
+    return np.take_along_axis(x, order, 0)[k, np.arange(x.shape[1])]
+
+
+def aggregate_stats(parts: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """Count-weighted combination of stats.json entries (min/max/mean/std/count)."""
+    a = [{k: np.asarray(v, np.float64) for k, v in p.items()} for p in parts]
+    n = np.array([p["count"].reshape(-1)[0] for p in a])
+    n = n.reshape(-1, *([1] * a[0]["mean"].ndim))
+    means = np.stack([p["mean"] for p in a])
+    mean = (n * means).sum(0) / n.sum()
+    var = (n * (np.stack([p["std"] for p in a]) ** 2 + (means - mean) ** 2)).sum(0) / n.sum()
+    return {"min": np.min([p["min"] for p in a], 0), "max": np.max([p["max"] for p in a], 0),
+            "mean": mean, "std": np.sqrt(var), "count": np.array([int(n.sum())])}
+
+
+class _Root:
+    """One LeRobot v3 folder: info, tasks, episode rows and per-episode tabular data."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.info = _read_json(path / "meta" / "info.json")
+        feats = self.info["features"]
+        self.state_names = feats[STATE_KEY]["names"]
+        self.action_names = feats[ACTION_KEY]["names"]
+        self.extra_keys = [k for k, f in feats.items() if f["dtype"] == "float32"
+                           and k not in (STATE_KEY, ACTION_KEY, "timestamp")]
+        tasks = pq.read_table(path / "meta" / "tasks.parquet").to_pylist()
+        self.tasks = {r["task_index"]: r["task"] for r in tasks}
+        files = sorted((path / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+        rows = [r for p in files for r in pq.read_table(p).to_pylist()]
+        self.rows = sorted(rows, key=lambda r: r["episode_index"])
+
+    def file(self, kind: str, row: dict, image_key: str) -> Path:
+        if kind == "data":
+            return self.path / self.info["data_path"].format(
+                chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])
+        v = f"videos/{image_key}"
+        return self.path / self.info["video_path"].format(
+            video_key=image_key, chunk_index=row[f"{v}/chunk_index"],
+            file_index=row[f"{v}/file_index"])
+
+    def table(self, row: dict, columns: list[str] | None = None):
+        """The episode's frames as a pyarrow table, sorted by frame index."""
+        t = pq.read_table(self.file("data", row, ""), columns=columns,
+                          filters=[("episode_index", "=", row["episode_index"])])
+        if t.num_rows != row["length"]:
+            raise ValueError(f"{self.path} episode {row['episode_index']}: data has "
+                             f"{t.num_rows} frames, meta says {row['length']}")
+        return t.sort_by("frame_index")
+
+
+class DemoDataset(Dataset):
+    """All frames of all episodes of one or more LeRobot v3 roots.
+
+    Args:
+        roots: dataset folder(s); they must agree on fps, state/action names and image shape.
+        horizon: length of the action chunk of each item.
+        image_key: video feature giving the item's image.
+        cache_frames: keep decoded episodes in an LRU cache (else decode on every item).
+        cache_bytes: bound of that cache (the most recent episode is always kept).
+    """
+
+    def __init__(self, roots: str | Path | Iterable[str | Path], horizon: int = 100, *,
+                 image_key: str = "observation.images.head", cache_frames: bool = True,
+                 cache_bytes: int = 512 * 2**20):
+        paths = [roots] if isinstance(roots, (str, Path)) else list(roots)
+        if not paths:
+            raise ValueError("DemoDataset needs at least one root")
+        self.horizon, self.image_key = int(horizon), image_key
+        self.cache_frames, self.cache_bytes = cache_frames, int(cache_bytes)
+        self._roots = [_Root(Path(p)) for p in paths]
+        self._check_agree()
+        self._eps = [self._load_episode(i, r) for i, root in enumerate(self._roots)
+                     for r in root.rows]
+        self._starts = np.cumsum([0] + [len(e["action"]) for e in self._eps])
+        self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+
+    # -- construction
+
+    def _check_agree(self) -> None:
+        first = self._roots[0]
+        if self.image_key not in first.info["features"]:
+            raise ValueError(f"{first.path} has no feature {self.image_key!r}")
+        key = lambda r: {"fps": r.info["fps"], "state names": r.state_names,  # noqa: E731
+                         "action names": r.action_names,
+                         "image shape": r.info["features"].get(self.image_key, {}).get("shape")}
+        ref = key(first)
+        for root in self._roots[1:]:
+            for field, value in key(root).items():
+                if value != ref[field]:
+                    raise ValueError(f"datasets disagree on {field}: {first.path} has "
+                                     f"{ref[field]!r}, {root.path} has {value!r}")
+
+    def _load_episode(self, root_index: int, row: dict) -> dict:
+        root = self._roots[root_index]
+        t = root.table(row, [STATE_KEY, ACTION_KEY, "task_index", "frame_index"])
+        return {"root": root_index, "row": row, "state": _vector(t, STATE_KEY),
+                "action": _vector(t, ACTION_KEY), "task_index": t.column("task_index").to_numpy()}
+
+    # -- properties
+
+    @property
+    def fps(self) -> int:
+        return self._roots[0].info["fps"]
+
+    @property
+    def state_dim(self) -> int:
+        return len(self._roots[0].state_names)
+
+    @property
+    def action_dim(self) -> int:
+        return len(self._roots[0].action_names)
+
+    @property
+    def state_names(self) -> list[str]:
+        return list(self._roots[0].state_names)
+
+    @property
+    def action_names(self) -> list[str]:
+        return list(self._roots[0].action_names)
+
+    @property
+    def image_shape(self) -> tuple[int, int, int]:
+        return tuple(self._roots[0].info["features"][self.image_key]["shape"])
+
+    @property
+    def episodes(self) -> list[dict]:
+        """One dict per episode (meta/episodes row without its stats columns, ``info``
+        parsed), plus ``root``; indexed like :meth:`episode_arrays`."""
+        out = []
+        for e in self._eps:
+            row = {k: v for k, v in e["row"].items() if not k.startswith("stats/")}
+            row["info"] = json.loads(row.get("info") or "{}")
+            out.append(row | {"root": str(self._roots[e["root"]].path)})
+        return out
+
+    @property
+    def stats(self) -> dict[str, dict[str, np.ndarray]]:
+        """meta/stats.json (combined count-weighted over roots), values as arrays."""
+        per_root = [_read_json(r.path / "meta" / "stats.json") for r in self._roots]
+        keys = [k for k in per_root[0] if all(k in s for s in per_root)]
+        return {k: aggregate_stats([s[k] for s in per_root]) for k in keys}
+
+    # -- items
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def _locate(self, i: int) -> tuple[int, int]:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"index {i} out of range for {len(self)} frames")
+        i %= len(self)
+        ep = int(np.searchsorted(self._starts, i, side="right") - 1)
+        return ep, i - int(self._starts[ep])
+
+    def chunk(self, ep: int, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Actions (horizon, A) from step ``t`` of episode ``ep``, padded, and their mask."""
+        action = self._eps[ep]["action"]
+        idx = np.arange(t, t + self.horizon)
+        return action[np.minimum(idx, len(action) - 1)], idx < len(action)
+
+    def __getitem__(self, i: int) -> dict:
+        ep, t = self._locate(int(i))
+        e = self._eps[ep]
+        actions, mask = self.chunk(ep, t)
+        return {"image": self.frames(ep)[t].copy(), "state": e["state"][t].copy(),
+                "instruction": self._roots[e["root"]].tasks[int(e["task_index"][t])],
+                "actions": actions, "action_mask": mask,
+                "episode_index": int(e["row"]["episode_index"]), "frame_index": t}
+
+    # -- video
+
+    def frames(self, ep: int) -> np.ndarray:
+        """Decoded frames (T,H,W,3) of episode ``ep`` (cached)."""
+        if ep in self._cache:
+            self._cache.move_to_end(ep)
+            return self._cache[ep]
+        frames = self._decode(ep)
+        if self.cache_frames:
+            self._cache[ep] = frames
+            while len(self._cache) > 1 and sum(f.nbytes for f in self._cache.values()) > \
+                    self.cache_bytes:
+                self._cache.popitem(last=False)
+        return frames
+
+    def _decode(self, ep: int) -> np.ndarray:
+        e = self._eps[ep]
+        root, row, v = self._roots[e["root"]], e["row"], f"videos/{self.image_key}"
+        path = root.file("video", row, self.image_key)
+        frames = decode_video(path, row[f"{v}/from_timestamp"], row[f"{v}/to_timestamp"],
+                              self.fps)
+        if len(frames) != row["length"] or frames.shape[1:] != self.image_shape:
+            raise ValueError(f"{path}: decoded {frames.shape} frames, episode "
+                             f"{row['episode_index']} has {row['length']} of {self.image_shape}")
+        return frames
+
+    # -- whole episodes and statistics
+
+    def episode_arrays(self, ep: int) -> dict[str, Any]:
+        """Episode ``ep`` (index into :attr:`episodes`) whole: "state" (T,S), "action" (T,A),
+        "frames" (T,H,W,3), "timestamp" (T,), "instruction", and each extra feature."""
+        e = self._eps[ep]
+        root = self._roots[e["root"]]
+        table = root.table(e["row"], [*root.extra_keys, "timestamp", "frame_index"])
+        return {"state": e["state"].copy(), "action": e["action"].copy(),
+                "frames": self.frames(ep), "timestamp": table.column("timestamp").to_numpy(),
+                "instruction": root.tasks[int(e["task_index"][0])],
+                "episode_index": int(e["row"]["episode_index"]), "root": str(root.path),
+                **{k: _vector(table, k) for k in root.extra_keys}}
+
+    def compute_normalizer(self, indices: Iterable[int] | None = None,
+                           modes: dict[str, str] | None = None) -> Normalizer:
+        """The statistics ``normalize.compute_stats`` would give over items ``indices``
+        (default all), without decoding video: state over the items' frames, actions over
+        the valid steps of their chunks (each step weighted by how many chunks hold it)."""
+        items = np.arange(len(self)) if indices is None else np.asarray(list(indices), int)
+        if len(items) == 0:
+            raise ValueError("no items to compute normalization statistics from")
+        items %= len(self)
+        eps = np.searchsorted(self._starts, items, side="right") - 1
+        weights = np.zeros(len(self))
+        np.add.at(weights, items, 1.0)                       # item starts a chunk ...
+        ends = items + self.horizon
+        np.add.at(weights, ends[ends < self._starts[eps + 1]], -1.0)  # ... that ends here
+        for a, b in zip(self._starts[:-1], self._starts[1:]):  # running sum per episode
+            weights[a:b] = np.cumsum(weights[a:b])
+        state = np.concatenate([e["state"] for e in self._eps])[items].astype(np.float64)
+        action = np.concatenate([e["action"] for e in self._eps]).astype(np.float64)
+        keep = weights > 0
+        return Normalizer({"state": FeatureStats.from_samples(state),
+                           "actions": _weighted_stats(action[keep], weights[keep])}, modes)
+
+
+def _weighted_stats(x: np.ndarray, w: np.ndarray) -> FeatureStats:
+    mean = (w[:, None] * x).sum(0) / w.sum()
+    std = np.sqrt((w[:, None] * (x - mean) ** 2).sum(0) / w.sum())
+    return FeatureStats(mean, std, _weighted_quantile(x, w, 0.01), _weighted_quantile(x, w, 0.99))
