@@ -49,6 +49,7 @@ class RobotModel:
     def _frame_names(self, spec: RobotSpec) -> list[str]:
         names = [spec.base_body, spec.torso_body, spec.head_body, spec.camera.frame]
         names += [f.sole_frame for f in spec.feet.values()] + list(spec.hands.values())
+        names += [g.frame for g in spec.grippers.values() if g.frame]
         for name in names:
             if not self.model.existFrame(name):
                 raise ValueError(f"robot spec {spec.name!r} names frame {name!r}, not in the URDF")

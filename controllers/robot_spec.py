@@ -39,6 +39,8 @@ class Gripper:
     open: float
     closed: float
     fingers: tuple[str, ...] = ()
+    frame: str = ""                                  # the gripper's base frame
+    grasp_point: tuple[float, float, float] = (0.0, 0.0, 0.0)  # between the closed fingers, in `frame`
 
     def joint_target(self, opening: float) -> float:
         """Joint angle for an opening in [0, 1] (0 closed, 1 open)."""
@@ -161,7 +163,10 @@ def parse_spec(data: dict, source: str = "<spec>") -> RobotSpec:
             grippers={side: Gripper(joint=str(_require(g, "joint", f"{source}: grippers.{side}")),
                                     open=_number(_require(g, "open", f"{source}: grippers.{side}"), f"{source}: grippers.{side}.open"),
                                     closed=_number(_require(g, "closed", f"{source}: grippers.{side}"), f"{source}: grippers.{side}.closed"),
-                                    fingers=tuple(g.get("fingers", ())))
+                                    fingers=tuple(g.get("fingers", ())),
+                                    frame=str(g.get("frame", "")),
+                                    grasp_point=tuple(_number(v, f"{source}: grippers.{side}.grasp_point")
+                                                      for v in g.get("grasp_point", (0.0, 0.0, 0.0))))
                       for side, g in grippers.items()},
             friction=_number(data.get("friction", 0.4), source + ": friction"),
             max_normal_force=_number(data.get("max_normal_force", 1500.0), source + ": max_normal_force"),

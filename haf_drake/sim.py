@@ -16,7 +16,7 @@ from controllers.controller import ControllerConfig, WholeBodyController
 
 from .contact_log import FootContactLogger
 from .metrics import foot_slip, locomotion_metrics, logged_trajectories, qp_stats, tracking_metrics
-from .plant import PlantConfig, RobotHandles, add_robot_plant
+from .plant import PlantConfig, RobotHandles, add_robot_plant, finalize_robot_plant
 from .robots import load_robot_spec
 from .scenario import CommandScript, Scenario, load_scenario
 from .sources import PushSource, ScriptedCommandSource
@@ -47,11 +47,19 @@ class SimBundle:
 
 def build_closed_loop(spec_name: str, command_system, *, plant_config: PlantConfig | None = None,
                       pushes=(), meshcat: MeshcatSession | None = None, camera: bool = False,
-                      controller_config: ControllerConfig | None = None) -> SimBundle:
-    """Robot + ground + whole-body controller fed by `command_system(layout)` (a LeafSystem factory)."""
+                      controller_config: ControllerConfig | None = None, add_scene=None,
+                      connect=None) -> SimBundle:
+    """Robot + ground + whole-body controller fed by `command_system(layout)` (a LeafSystem factory).
+
+    `add_scene(plant)` adds task objects before the plant is finalized (its return value is kept
+    as `extras["scene"]`); `connect(builder, bundle_parts)` wires extra ports (e.g. the policy's
+    view of the plant) once everything exists.
+    """
     builder = DiagramBuilder()
     spec = load_robot_spec(spec_name)
-    handles = add_robot_plant(builder, spec, plant_config)
+    handles = add_robot_plant(builder, spec, plant_config, finalize=False)
+    scene = add_scene(handles.plant) if add_scene is not None else None
+    finalize_robot_plant(handles)
     layout = CommandLayout.for_robot(handles.robot)
     controller = WholeBodyController(handles.robot, layout, controller_config)
     wbc = builder.AddSystem(WholeBodyControllerSystem(controller, handles.state_map, controller.config.dt))
@@ -78,8 +86,11 @@ def build_closed_loop(spec_name: str, command_system, *, plant_config: PlantConf
         sensor = add_head_camera(builder, handles)
     if meshcat is not None:
         meshcat.add_to_builder(builder, handles.scene_graph)
+    if connect is not None:
+        connect(builder, handles, source, sensor)
     diagram = builder.Build()
-    return SimBundle(diagram, handles, controller, wbc, layout, state_log, command_log, contact_log, meshcat, sensor)
+    return SimBundle(diagram, handles, controller, wbc, layout, state_log, command_log, contact_log, meshcat, sensor,
+                     extras={"scene": scene})
 
 
 def initial_state(handles: RobotHandles, seed: int, jitter: float = 0.02) -> np.ndarray:
@@ -115,14 +126,21 @@ def fall_monitor(bundle: SimBundle, info: dict):
 
 
 def simulate(bundle: SimBundle, x0: np.ndarray, duration: float, *, realtime: bool = False,
-             progress: bool = False) -> dict:
-    """Run the diagram from x0; returns fell / timing info (logs stay in the bundle)."""
+             progress: bool = False, monitor=None, info: dict | None = None, setup=None) -> dict:
+    """Run the diagram from x0; returns fell / timing info (logs stay in the bundle).
+
+    `monitor` (default: the fall monitor) may end the run early; `setup(plant, plant_context)`
+    sets the rest of the initial state (e.g. task objects).
+    """
     simulator = Simulator(bundle.diagram)
     context = simulator.get_mutable_context()
     plant = bundle.handles.plant
-    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context), bundle.handles.instance, x0)
-    info = {"fell": False}
-    simulator.set_monitor(fall_monitor(bundle, info))
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    plant.SetPositionsAndVelocities(plant_context, bundle.handles.instance, x0)
+    if setup is not None:
+        setup(plant, plant_context)
+    info = {"fell": False} if info is None else info
+    simulator.set_monitor(monitor or fall_monitor(bundle, info))
     if realtime:
         simulator.set_target_realtime_rate(1.0)
     simulator.Initialize()

@@ -21,8 +21,10 @@ hands:
   left: wrist_left_ft_tool_link
   right: wrist_right_ft_tool_link
 grippers:
-  left: {joint: gripper_left_joint, open: 0.0, closed: -1.0, fingers: [gripper_left_fingertip_1_link, gripper_left_fingertip_2_link, gripper_left_fingertip_3_link]}
-  right: {joint: gripper_right_joint, open: 0.0, closed: -1.0, fingers: [gripper_right_fingertip_1_link, gripper_right_fingertip_2_link, gripper_right_fingertip_3_link]}
+  left: {joint: gripper_left_joint, open: 0.0, closed: -1.0, fingers: [gripper_left_fingertip_1_link, gripper_left_fingertip_2_link, gripper_left_fingertip_3_link],
+          frame: gripper_left_base_link, grasp_point: [0.0, 0.0, -0.13]}
+  right: {joint: gripper_right_joint, open: 0.0, closed: -1.0, fingers: [gripper_right_fingertip_1_link, gripper_right_fingertip_2_link, gripper_right_fingertip_3_link],
+          frame: gripper_right_base_link, grasp_point: [0.0, 0.0, -0.13]}
 friction: 0.4                                     # used by the controller's pyramids
 max_normal_force: 1500.0
 min_normal_force: 5.0

@@ -1,0 +1,368 @@
+"""Scripted teleoperation experts: privileged state in, the 20 Hz whole-body command out.
+
+Each task's script is a generator of ticks built from the primitives a teleoperator uses: walk to
+a stance, look at the target, squat and bend, move a hand along a line (arm joints from IK),
+open or close a gripper, toss. Optional DART-style noise perturbs the executed command while the
+dataset keeps the expert's clean command, so demonstrations show the corrections.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform
+
+from controllers.arm_ik import ArmIK, front_grasp_rotation
+from controllers.command import CommandLayout
+
+from .observation import base_yaw
+from .rollout import Observation, TaskPolicy
+from .tasks import TaskInstance
+
+REACH_FORWARD = 0.42        # m from the pelvis to a grasp point, along the heading
+HAND_LATERAL = 0.17         # m to the side for a one-hand grasp
+APPROACH = 0.08             # m of straight approach along the fingers before a grasp
+LIFT = 0.10                 # m
+SIDES = ("left", "right")
+
+
+def _wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+def _fingers_dir(yaw: float, down: float = np.pi / 4) -> np.ndarray:
+    """Finger pointing direction: along the heading, tilted down by `down`."""
+    return np.array([np.cos(yaw) * np.cos(down), np.sin(yaw) * np.cos(down), -np.sin(down)])
+
+
+class ScriptedExpert(TaskPolicy):
+    """One expert for all tasks; `noise` (rad or m/s scale) turns on DART perturbations."""
+
+    uses_camera = False
+
+    def __init__(self, noise: float = 0.0, seed: int = 0):
+        self.noise = float(noise)
+        self.seed = seed
+
+    # -- TaskPolicy
+    def reset(self, inst: TaskInstance, layout: CommandLayout, robot) -> None:
+        self.inst, self.layout, self.robot = inst, layout, robot
+        spec = robot.spec
+        arms = {s: [c.joint for c in spec.channels if c.joint and c.joint.startswith(f"arm_{s}_")] for s in SIDES}
+        self.ik = ArmIK(robot, arms)
+        self.arm_idx = {s: np.array([layout.index(c.name) for c in spec.channels
+                                     if c.joint and c.joint.startswith(f"arm_{s}_")]) for s in SIDES}
+        self.grip_idx = {s: layout.index(c.name) for c in spec.channels if c.gripper for s in [c.gripper]}
+        self.cmd = layout.nominal.copy()
+        self.clean = self.cmd
+        self.obs: Observation | None = None
+        self.rng = np.random.default_rng(self.seed + 7919)
+        self.perturb = np.zeros(layout.dim)
+        self.events: list[tuple[float, str, dict]] = []   # (t, what, details): the script's timeline
+        self._xy = None
+        self.ik_error = {s: 0.0 for s in SIDES}
+        self.script = SCRIPTS[inst.spec.name](self, inst)
+
+    def act(self, obs: Observation) -> np.ndarray:
+        self.obs = obs
+        # The pelvis sways with every step: stances are judged on a filtered position.
+        self._xy = obs.q[:2].copy() if self._xy is None else 0.85 * self._xy + 0.15 * obs.q[:2]
+        try:
+            next(self.script)
+        except StopIteration:
+            self.cmd[self.layout.index("walk")] = 0.0
+            self.cmd[[self.layout.index(n) for n in ("vx", "vy", "yaw_rate")]] = 0.0
+        if self.noise <= 0.0:
+            return self.cmd.copy()
+        return self._perturbed(self.cmd)
+
+    def _perturbed(self, cmd: np.ndarray) -> np.ndarray:
+        """DART: a slowly varying perturbation of the arms, head, waist and velocities."""
+        scale = np.zeros(self.layout.dim)
+        for name in ("vx", "vy", "yaw_rate"):
+            scale[self.layout.index(name)] = 0.5 * self.noise
+        for s in SIDES:
+            scale[self.arm_idx[s]] = self.noise
+        scale[[self.layout.index(n) for n in ("pan", "tilt", "yaw")]] = self.noise
+        self.perturb = 0.9 * self.perturb + 0.1 * self.rng.normal(0.0, 1.0, self.layout.dim) * scale * 3.0
+        return np.clip(cmd + self.perturb, self.layout.low, self.layout.high)
+
+    def executed_label(self) -> np.ndarray:
+        return self.cmd.copy()
+
+    # -- what the expert knows (privileged)
+    @property
+    def yaw(self) -> float:
+        return base_yaw(self.obs.q)
+
+    @property
+    def xy(self) -> np.ndarray:
+        return self._xy.copy()
+
+    def note(self, what: str, **details) -> None:
+        self.events.append((round(self.obs.t, 2), what, details))
+
+    def obj(self, name: str) -> RigidTransform:
+        return self.obs.scene.objects[name][0]
+
+    def grasp_world(self, name: str, side: str) -> np.ndarray:
+        """World position of the item's grasp point for `side` (or its `any` point)."""
+        grasp = self.inst.models[name].grasp
+        p_O = np.array(grasp.get(side, grasp.get("any", [0, 0, 0])), float)
+        return self.obj(name) @ p_O
+
+    def set(self, **channels: float) -> None:
+        for name, value in channels.items():
+            self.cmd[self.layout.index(name)] = value
+
+    # -- primitives (generators: one yield per 50 ms tick)
+    def wait(self, seconds: float):
+        for _ in range(max(1, int(round(seconds / 0.05)))):
+            yield
+
+    def walk_to(self, x: float, y: float, yaw: float, *, tol: float = 0.03, tol_yaw: float = 0.04,
+                timeout: float = 40.0):
+        """Walk to a stance: face the goal while far, then close in holonomically, then stop."""
+        t_end = self.obs.t + timeout
+        self.note("walk_to", goal=[round(x, 3), round(y, 3), round(yaw, 3)])
+        while self.obs.t < t_end:
+            d = np.array([x, y]) - self.xy
+            dist = float(np.linalg.norm(d))
+            heading = float(np.arctan2(d[1], d[0])) if dist > 0.5 else yaw
+            e_yaw = _wrap(heading - self.yaw)
+            c, s = np.cos(self.yaw), np.sin(self.yaw)
+            ex, ey = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+            if dist < tol and abs(_wrap(yaw - self.yaw)) < tol_yaw:
+                break
+            slow = 1.0 if abs(e_yaw) < 0.5 else 0.3          # turn first, then go
+            k = 0.8                                            # m/s per m: slow down before the stop steps
+            self.set(walk=1.0, vx=float(np.clip(k * ex * slow, -0.15, 0.3)),
+                     vy=float(np.clip(k * ey * slow, -0.1, 0.1)), yaw_rate=float(np.clip(1.2 * e_yaw, -0.35, 0.35)))
+            yield
+        self.set(walk=0.0, vx=0.0, vy=0.0, yaw_rate=0.0)
+        yield from self.wait(1.6)                              # the stop steps and settling
+        self.note("stance", error=[round(float(v), 3) for v in (np.array([x, y]) - self.obs.q[:2])],
+                  yaw_error=round(_wrap(yaw - self.yaw), 3))
+
+    def look_at(self, p_W: np.ndarray) -> None:
+        head = self.obs.q[:3] + np.array([0.0, 0.0, 0.62])
+        d = np.asarray(p_W) - head
+        pan = _wrap(float(np.arctan2(d[1], d[0])) - self.yaw)
+        tilt = float(np.arctan2(-d[2], np.linalg.norm(d[:2])))
+        self.set(pan=float(np.clip(pan, -1.2, 1.2)), tilt=float(np.clip(tilt, -0.2, 0.7)))
+
+    def posture(self, *, squat: float | None = None, pitch: float | None = None, waist_yaw: float | None = None,
+                settle: float = 1.5):
+        if squat is not None:
+            self.set(pelvis_height=squat)
+        if pitch is not None:
+            self.set(pitch=pitch)
+        if waist_yaw is not None:
+            self.set(yaw=waist_yaw)
+        yield from self.wait(settle)
+
+    def grip(self, side: str, opening: float, settle: float = 0.8):
+        self.cmd[self.grip_idx[side]] = opening
+        yield from self.wait(settle)
+
+    def _hand(self, side: str) -> np.ndarray:
+        return self.obs.scene.grasp_points[side]
+
+    def move_hands(self, goals: dict, *, speed: float = 0.15, settle: float = 0.6, down: float = np.pi / 4):
+        """Move each grasp point along a straight line to its goal (fingers along the heading,
+        tilted `down`), solving the arm IK every tick from the previous solution."""
+        starts = {s: self._hand(s).copy() for s in goals}
+        length = max(float(np.linalg.norm(np.asarray(g) - starts[s])) for s, g in goals.items())
+        steps = max(2, int(np.ceil(length / speed / 0.05)))
+        yaw = self.yaw
+        for k in range(1, steps + 1 + int(settle / 0.05)):
+            a = min(1.0, k / steps)
+            for side, goal in goals.items():
+                p = (1 - a) * starts[side] + a * np.asarray(goal)
+                self._ik_to(side, p, yaw, down)
+            yield
+        self.note("hands", error={s: round(float(np.linalg.norm(self._hand(s) - np.asarray(g))), 3)
+                                  for s, g in goals.items()},
+                  ik_error={s: round(self.ik_error[s], 3) for s in goals})
+
+    def _ik_to(self, side: str, p_W: np.ndarray, yaw: float, down: float) -> None:
+        """Arm joints for the grasp point at p_W, fingers along the heading tilted `down`, closing
+        sideways (the right gripper's frame is the left one turned half a turn about its axis)."""
+        R_W = front_grasp_rotation(yaw, down)
+        if side == "right":
+            R_W = R_W @ np.diag([-1.0, -1.0, 1.0])
+        q = self.obs.q.copy()
+        idx = self.arm_idx[side]
+        arm_q = np.array([self.robot.joint_index[c.joint] for c in self.robot.spec.channels
+                          if c.joint and c.joint.startswith(f"arm_{side}_")]) + 7
+        q[arm_q] = self.cmd[idx]                               # continue from the commanded arm
+        res = self.ik.solve(q, side, p_W, R_W, orientation_weight=0.3, iterations=25)
+        self.ik_error[side] = res.position_error
+        self.cmd[idx] = np.clip(res.q_arm, self.layout.low[idx], self.layout.high[idx])
+
+    def arms_home(self, sides=SIDES, settle: float = 1.0):
+        for s in sides:
+            self.cmd[self.arm_idx[s]] = self.layout.nominal[self.arm_idx[s]]
+        yield from self.wait(settle)
+
+    # -- composite skills
+    def stance_for(self, p_W: np.ndarray, yaw: float, lateral: float = 0.0) -> tuple[float, float, float]:
+        """Pelvis pose that puts p_W at the reach distance ahead and `lateral` to the left."""
+        c, s = np.cos(yaw), np.sin(yaw)
+        off = np.array([c * REACH_FORWARD - s * lateral, s * REACH_FORWARD + c * lateral])
+        x, y = np.asarray(p_W)[:2] - off
+        return float(x), float(y), float(yaw)
+
+    def pick(self, item: str, sides, *, lift: float = LIFT, down: float = np.pi / 4):
+        """Open, approach along the fingers, close, lift."""
+        for s in sides:
+            self.cmd[self.grip_idx[s]] = 1.0
+        d = _fingers_dir(self.yaw, down)
+        targets = {s: self.grasp_world(item, s) for s in sides}
+        yield from self.move_hands({s: p - APPROACH * d + [0, 0, 0.03] for s, p in targets.items()}, speed=0.25, down=down)
+        targets = {s: self.grasp_world(item, s) for s in sides}
+        yield from self.move_hands(targets, speed=0.08, settle=0.4, down=down)
+        for s in sides:
+            self.cmd[self.grip_idx[s]] = 0.0
+        yield from self.wait(1.0)
+        yield from self.move_hands({s: self._hand(s) + [0, 0, lift] for s in sides}, speed=0.08, down=down)
+
+    def release(self, sides, *, retreat: float = 0.10):
+        for s in sides:
+            self.cmd[self.grip_idx[s]] = 1.0
+        yield from self.wait(0.8)
+        d = _fingers_dir(self.yaw)
+        yield from self.move_hands({s: self._hand(s) - retreat * d + [0, 0, 0.05] for s in sides}, speed=0.15)
+
+
+# ---------------------------------------------------------------- task scripts
+
+def _approach_yaw(inst: TaskInstance, fixture: str) -> float:
+    """Face a fixture along its x axis (its front is at -x)."""
+    R = inst.poses[fixture].rotation().matrix()
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def _transfer(ex: ScriptedExpert, inst: TaskInstance, sides):
+    item, table = inst.spec.target["item"], inst.spec.target["onto"]
+    yaw0 = _approach_yaw(inst, "table_a")
+    p_item = ex.obj(item).translation()
+    lateral = 0.0 if len(sides) == 2 else (HAND_LATERAL if sides[0] == "left" else -HAND_LATERAL)
+    ex.look_at(p_item)
+    yield from ex.walk_to(*ex.stance_for(p_item, yaw0, lateral))
+    ex.look_at(ex.obj(item).translation())
+    yield from ex.pick(item, sides)
+    # Back off from the table, then walk to the destination.
+    X_WS = inst.surface_pose(table)
+    at = inst.spec.target.get("at", [0.0, 0.0])
+    p_place = X_WS @ np.array([at[0], at[1], 0.0])
+    yaw1 = _approach_yaw(inst, table)
+    back = ex.xy - 0.25 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
+    yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
+    ex.look_at(p_place)
+    yield from ex.walk_to(*ex.stance_for(p_place, yaw1, lateral))
+    # Put it down: the grasp points go to where they are in the item's frame above the place.
+    goals = {}
+    for s in sides:
+        p_O = np.array(inst.models[item].grasp.get(s, inst.models[item].grasp.get("any")), float)
+        X_place = RigidTransform(ex.obj(item).rotation(), p_place)
+        goals[s] = X_place @ p_O + [0, 0, 0.015]
+    ex.look_at(p_place)
+    yield from ex.move_hands(goals, speed=0.08)
+    yield from ex.release(sides)
+    yield from ex.arms_home(sides)
+
+
+def box_transfer(ex: ScriptedExpert, inst: TaskInstance):
+    yield from _transfer(ex, inst, ("left", "right"))
+
+
+def basket_transfer(ex: ScriptedExpert, inst: TaskInstance):
+    yield from _transfer(ex, inst, ("right",))
+
+
+def toy_storage(ex: ScriptedExpert, inst: TaskInstance):
+    item, box = inst.spec.target["item"], inst.spec.target["into"]
+    yaw0 = _approach_yaw(inst, "low_table")
+    p = ex.obj(item).translation()
+    ex.look_at(p)
+    yield from ex.walk_to(*ex.stance_for(p, yaw0, -HAND_LATERAL))
+    yield from ex.posture(squat=-0.12, pitch=0.35, settle=2.5)
+    ex.look_at(ex.obj(item).translation())
+    yield from ex.pick(item, ("right",), lift=0.12)
+    yield from ex.posture(squat=0.0, pitch=0.1, settle=2.0)
+    back = ex.xy - 0.25 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
+    yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
+    X_WB = inst.poses[box]
+    rim = inst.models[box].inside["rim"]
+    p_drop = X_WB @ np.array([0.0, 0.0, rim + 0.12])
+    yield from ex.walk_to(*ex.stance_for(p_drop, _approach_yaw(inst, box), -HAND_LATERAL + 0.0))
+    ex.look_at(p_drop)
+    yield from ex.move_hands({"right": p_drop}, speed=0.1)
+    yield from ex.release(("right",))
+    yield from ex.arms_home(("right",))
+
+
+def table_tidy(ex: ScriptedExpert, inst: TaskInstance):
+    tray = inst.spec.target["into"]
+    yaw0 = _approach_yaw(inst, "table")
+    X_WT = inst.poses[tray]
+    rim = inst.models[tray].inside["rim"]
+    yield from ex.walk_to(*ex.stance_for(X_WT.translation(), yaw0))
+    for item, side in (("cup", "left"), ("block", "right")):
+        ex.look_at(ex.obj(item).translation())
+        yield from ex.pick(item, (side,), lift=0.10)
+        lateral = 0.05 if side == "left" else -0.05
+        p_drop = X_WT @ np.array([0.0, lateral, rim + 0.09])
+        ex.look_at(p_drop)
+        yield from ex.move_hands({side: p_drop}, speed=0.1)
+        yield from ex.release((side,))
+        yield from ex.arms_home((side,), settle=1.2)
+
+
+def ball_tossing(ex: ScriptedExpert, inst: TaskInstance):
+    item, bin_, line = inst.spec.target["item"], inst.spec.target["into"], inst.spec.target["line"]
+    yaw0 = _approach_yaw(inst, "table")
+    p = ex.obj(item).translation()
+    ex.look_at(p)
+    yield from ex.walk_to(*ex.stance_for(p, yaw0, -HAND_LATERAL))
+    yield from ex.pick(item, ("right",), lift=0.12)
+    back = ex.xy - 0.25 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
+    yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
+    # Stand just behind the line, facing the bin, the ball in front of the right shoulder.
+    X_WL, X_WB = inst.poses[line], inst.poses[bin_]
+    to_bin = X_WB.translation()[:2] - X_WL.translation()[:2]
+    yaw = float(np.arctan2(to_bin[1], to_bin[0]))
+    n = np.array([np.cos(yaw), np.sin(yaw)])
+    lat = np.array([-np.sin(yaw), np.cos(yaw)])
+    on_line = X_WL.translation()[:2] + lat * float(lat @ (X_WB.translation()[:2] - X_WL.translation()[:2]))
+    stance = on_line - 0.15 * n + HAND_LATERAL * lat
+    ex.look_at(X_WB.translation())
+    yield from ex.walk_to(stance[0], stance[1], yaw)
+    # Toss: swing the hand forward and up, open the gripper on the way.
+    hand = ex._hand("right")
+    start = hand - 0.10 * np.r_[n, 0] + [0, 0, 0.0]
+    yield from ex.move_hands({"right": start}, speed=0.15, settle=0.3, down=0.3)
+    throw_to = start + 0.35 * np.r_[n, 0] + [0, 0, 0.12]
+    steps = 6
+    yaw_now = ex.yaw
+    for k in range(1, steps + 1):
+        ex._ik_to("right", start + (throw_to - start) * k / steps, yaw_now, 0.3)
+        if k == steps - 2:
+            ex.cmd[ex.grip_idx["right"]] = 1.0
+        yield
+    yield from ex.wait(2.0)
+    yield from ex.arms_home(("right",))
+
+
+def laundry_loading(ex: ScriptedExpert, inst: TaskInstance):
+    yield from ex.wait(1.0)
+    raise NotImplementedError("laundry_loading expert not written yet")
+
+
+def clothes_retrieval(ex: ScriptedExpert, inst: TaskInstance):
+    yield from ex.wait(1.0)
+    raise NotImplementedError("clothes_retrieval expert not written yet")
+
+
+SCRIPTS = {f.__name__: f for f in (box_transfer, basket_transfer, toy_storage, table_tidy, ball_tossing,
+                                   laundry_loading, clothes_retrieval)}

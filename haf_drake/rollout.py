@@ -1,0 +1,274 @@
+"""Task rollouts: the robot, a task scene and a policy emitting the 20 Hz whole-body command.
+
+The policy (scripted expert or VLA) runs in `PolicyCommandSystem`, a LeafSystem that reads the
+full plant state, builds an `Observation` (proprioception, head camera on request, the
+instruction, and privileged object poses that only experts may use), and holds the command it
+returns. A `TaskMonitor` scores the milestones at 10 Hz and ends the episode when all three are
+reached (after a short settle) or when the robot falls.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import EventStatus, LeafSystem
+from pydrake.systems.sensors import ImageRgba8U
+
+from controllers.command import CommandLayout
+
+from .observation import proprioception
+from .plant import PlantConfig
+from .scene import PlacedObject, add_object, set_start_pose
+from .sim import SimBundle, build_closed_loop, fall_monitor, initial_state, simulate
+from .tasks import SceneState, Scorer, TaskInstance, load_task, sample_instance
+from .viz import MeshcatSession
+
+COMMAND_PERIOD = 0.05       # s: the 20 Hz command stream
+SCORE_PERIOD = 0.1
+SETTLE_AFTER_DONE = 1.0     # s simulated after the last milestone
+
+
+@dataclass
+class Observation:
+    t: float
+    tick: int
+    q: np.ndarray                    # Pinocchio free-flyer configuration (privileged: world pose)
+    v: np.ndarray
+    state: np.ndarray                # observation.state (proprioception)
+    instruction: str
+    scene: SceneState                # privileged: object poses, for experts and analysis only
+    image: np.ndarray | None = None  # head camera RGB (H, W, 3) uint8, when the policy asked
+
+
+class TaskPolicy:
+    """What a policy implements to drive a task rollout."""
+
+    def reset(self, inst: TaskInstance, layout: CommandLayout, robot) -> None:
+        raise NotImplementedError
+
+    def wants_image(self, tick: int) -> bool:
+        return False
+
+    def act(self, obs: Observation) -> np.ndarray:
+        raise NotImplementedError
+
+
+class SceneReader:
+    """Reads object poses, grasp points and the pelvis from a plant state vector."""
+
+    def __init__(self, bundle: SimBundle, placed: dict[str, PlacedObject]):
+        self.plant = bundle.handles.plant
+        self.context = self.plant.CreateDefaultContext()
+        self.placed = {k: p for k, p in placed.items() if p.bodies}
+        self.robot = bundle.handles.robot
+        self.smap = bundle.handles.state_map
+        self.instance = bundle.handles.instance
+        spec = self.robot.spec
+        self.grippers = {side: (self.plant.GetFrameByName(g.frame, self.instance), np.array(g.grasp_point))
+                         for side, g in spec.grippers.items()}
+        self.pelvis = self.plant.GetBodyByName(spec.base_body, self.instance)
+        self.z_nominal = bundle.controller.pelvis_z_nominal
+
+    def read(self, x_full: np.ndarray, t: float) -> tuple[SceneState, np.ndarray, np.ndarray]:
+        plant, ctx = self.plant, self.context
+        plant.SetPositionsAndVelocities(ctx, x_full)
+        objects, speeds = {}, {}
+        for name, p in self.placed.items():
+            objects[name] = [plant.EvalBodyPoseInWorld(ctx, b) for b in p.bodies]
+            speeds[name] = max(float(np.linalg.norm(plant.EvalBodySpatialVelocityInWorld(ctx, b).translational()))
+                               for b in p.bodies)
+        grasp = {side: f.CalcPoseInWorld(ctx) @ pt for side, (f, pt) in self.grippers.items()}
+        X_WP = plant.EvalBodyPoseInWorld(ctx, self.pelvis)
+        scene = SceneState(t, objects, speeds, grasp, X_WP, self.z_nominal - float(X_WP.translation()[2]))
+        x_robot = plant.GetPositionsAndVelocities(ctx, self.instance)
+        q, v = self.smap.drake_to_pin(x_robot)
+        return scene, q, v
+
+
+class PolicyCommandSystem(LeafSystem):
+    """Calls the policy every 50 ms and holds its command; records the episode if asked."""
+
+    def __init__(self, policy: TaskPolicy, layout: CommandLayout, plant, image_shape, record: bool):
+        super().__init__()
+        self.policy, self.layout, self.record = policy, layout, record
+        self.reader: SceneReader | None = None
+        self.instruction = ""
+        self.state_port = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+        self.image_port = self.DeclareAbstractInputPort("head_rgba", AbstractValue.Make(ImageRgba8U(*image_shape)))
+        self._cmd = self.DeclareDiscreteState(layout.nominal.copy())
+        self.DeclarePeriodicDiscreteUpdateEvent(COMMAND_PERIOD, 0.0, self._update)
+        self.DeclareStateOutputPort("command", self._cmd)
+        self.tick = 0
+        self.frames: list[np.ndarray] = []
+        self.states: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.object_poses: list[np.ndarray] = []
+        self.policy_wall_s: list[float] = []
+        self.last_scene: SceneState | None = None
+
+    def _update(self, context, discrete_state) -> None:
+        x = self.state_port.Eval(context)
+        scene, q, v = self.reader.read(x, context.get_time())
+        want = self.record or self.policy.wants_image(self.tick)
+        image = None
+        if want and self.image_port.HasValue(context):
+            image = np.array(self.image_port.Eval(context).data[:, :, :3], copy=True)
+        obs = Observation(context.get_time(), self.tick, q, v, proprioception(q, v), self.instruction, scene, image)
+        t0 = time.perf_counter()
+        cmd = np.asarray(self.policy.act(obs), dtype=float)
+        self.policy_wall_s.append(time.perf_counter() - t0)
+        discrete_state.set_value(self._cmd, cmd)
+        self.last_scene = scene
+        if self.record:
+            self.frames.append(image)
+            self.states.append(obs.state)
+            self.actions.append(cmd.astype(np.float32))
+            self.object_poses.append(_flat_poses(scene))
+        self.tick += 1
+
+
+def _flat_poses(scene: SceneState) -> np.ndarray:
+    """Each free object's first body as (x, y, z, qw, qx, qy, qz), in sorted name order."""
+    out = []
+    for name in sorted(scene.objects):
+        X = scene.objects[name][0]
+        out += list(X.translation()) + list(X.rotation().ToQuaternion().wxyz())
+    return np.array(out, np.float32)
+
+
+def object_pose_names(inst: TaskInstance) -> list[str]:
+    free = sorted(n for n, m in inst.models.items() if not m.static)
+    return [f"{n}.{c}" for n in free for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+
+
+class TaskMonitor:
+    """Scores at 10 Hz inside the simulator monitor; stops on a fall or once all is done."""
+
+    def __init__(self, bundle: SimBundle, reader: SceneReader, scorer: Scorer, info: dict):
+        self.fall = fall_monitor(bundle, info)
+        self.plant = bundle.handles.plant
+        self.reader, self.scorer, self.info = reader, scorer, info
+        self.next_t = 0.0
+        self.done_t: float | None = None
+
+    def __call__(self, root_context):
+        status = self.fall(root_context)
+        if self.info.get("fell"):
+            return status
+        t = root_context.get_time()
+        if t + 1e-9 >= self.next_t:
+            self.next_t = t + SCORE_PERIOD
+            x = self.plant.GetPositionsAndVelocities(self.plant.GetMyContextFromRoot(root_context))
+            scene, _, _ = self.reader.read(x, t)
+            self.scorer.update(scene)
+            if self.scorer.done and self.done_t is None:
+                self.done_t = t
+        if self.done_t is not None and t >= self.done_t + SETTLE_AFTER_DONE:
+            return EventStatus.ReachedTermination(self.plant, "all milestones reached")
+        return EventStatus.Succeeded()
+
+
+@dataclass
+class EpisodeResult:
+    summary: dict
+    bundle: SimBundle
+    instance: TaskInstance
+    policy_system: PolicyCommandSystem
+    recording: dict = field(default_factory=dict)
+
+
+def place_robot(x0: np.ndarray, bundle: SimBundle, start: tuple[float, float, float]) -> np.ndarray:
+    """Move the standing robot's floating base to (x, y, yaw) on the floor, keeping it at rest."""
+    import pinocchio as pin
+
+    smap = bundle.handles.state_map
+    q, v = smap.drake_to_pin(x0)
+    x, y, yaw = start
+    X_new = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaw), np.array([x, y, 0.0])) * pin.XYZQUATToSE3(q[:7])
+    q[:7] = pin.SE3ToXYZQUAT(X_new)
+    return smap.pin_to_drake(q, np.zeros_like(v))
+
+
+def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = False, robot: str = "talos",
+                     record: bool = False, duration: float | None = None, meshcat: bool = False,
+                     record_html: str | None = None, progress: bool = False) -> EpisodeResult:
+    """One scored rollout of `task` (seeded scene and instruction) driven by `policy`."""
+    spec = load_task(task)
+    inst = sample_instance(spec, seed, ood)
+    placed: dict[str, PlacedObject] = {}
+
+    def add_scene(plant):
+        for name, X_WO in inst.poses.items():
+            placed[name] = add_object(plant, name, inst.models[name], X_WO)
+        return placed
+
+    systems = {}
+
+    def connect(builder, handles, source, sensor):
+        if sensor is not None:
+            builder.Connect(sensor.color_image_output_port(), source.image_port)
+        builder.Connect(handles.plant.get_state_output_port(), source.state_port)
+
+    def command_system(layout):
+        cam = _camera_shape(robot)
+        system = PolicyCommandSystem(policy, layout, systems["plant"], cam, record)
+        systems["policy"] = system
+        return system
+
+    session = MeshcatSession(live=meshcat, record=record_html) if (meshcat or record_html) else None
+    bundle = _build(robot, command_system, add_scene, connect, systems, session,
+                    camera=record or _policy_wants_camera(policy))
+    system = systems["policy"]
+    system.instruction = inst.instruction
+    reader = SceneReader(bundle, placed)
+    system.reader = reader
+    policy.reset(inst, bundle.layout, bundle.handles.robot)
+    x0 = place_robot(initial_state(bundle.handles, seed), bundle, inst.robot_start)
+    scorer = Scorer(inst)
+    info: dict = {"fell": False}
+    monitor = TaskMonitor(bundle, reader, scorer, info)
+    duration = float(duration if duration is not None else spec.duration)
+    starts = {name: p for name, p in placed.items() if p.bodies}
+    sim = simulate(bundle, x0, duration, realtime=meshcat, progress=progress, monitor=monitor, info=info,
+                   setup=lambda plant, ctx: [set_start_pose(plant, ctx, p) for p in starts.values()])
+    summary = {
+        "task": task, "seed": seed, "ood": ood, "instruction": inst.instruction,
+        **scorer.summary(), "fell": bool(info.get("fell")), "fall_time_s": info.get("fall_time_s"),
+        "duration_s": sim["sim_time_s"], "wall_time_s": sim["wall_time_s"], "rtf": sim["rtf"],
+        "qp_failures": bundle.controller.qp.failures,
+        "policy_ms_mean": 1e3 * float(np.mean(system.policy_wall_s)) if system.policy_wall_s else None,
+    }
+    if session is not None and record_html:
+        summary["record"] = str(session.save(record_html))
+    result = EpisodeResult(summary, bundle, inst, system)
+    if record:
+        result.recording = {
+            "frames": np.stack(system.frames).astype(np.uint8),
+            "state": np.stack(system.states), "action": np.stack(system.actions),
+            "object_poses": np.stack(system.object_poses), "object_pose_names": object_pose_names(inst),
+        }
+    return result
+
+
+def _camera_shape(robot: str) -> tuple[int, int]:
+    from .robots import load_robot_spec
+
+    cam = load_robot_spec(robot).camera
+    return cam.width, cam.height
+
+
+def _policy_wants_camera(policy: TaskPolicy) -> bool:
+    return bool(getattr(policy, "uses_camera", False))
+
+
+def _build(robot, command_system, add_scene, connect, systems, session, camera) -> SimBundle:
+    def add_scene_and_keep(plant):
+        systems["plant"] = plant
+        return add_scene(plant)
+
+    return build_closed_loop(robot, command_system, plant_config=PlantConfig(), meshcat=session, camera=camera,
+                             add_scene=add_scene_and_keep, connect=connect)

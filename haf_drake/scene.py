@@ -1,0 +1,202 @@
+"""Task scenes: primitive-geometry objects from `models/objects.yaml` added to the plant.
+
+Furniture is welded to the world; every other object is a free body held up by contact, so it
+can be grasped, slip, drop and roll. A cloth-like object is a chain of capsules joined by
+damped ball joints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+import yaml
+from pydrake.geometry import Box, Capsule, Cylinder, ProximityProperties, Sphere
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
+from pydrake.multibody.tree import BallRpyJoint, FixedOffsetFrame, RigidBody, SpatialInertia, UnitInertia
+
+from controllers.robot_spec import SpecError
+
+from .paths import MODELS_DIR
+
+OBJECTS_FILE = MODELS_DIR / "objects.yaml"
+OBJECT_STIFFNESS = 5.0e4       # N/m, point contact
+OBJECT_DISSIPATION = 0.05      # s
+OBJECT_FRICTION = 1.0
+FURNITURE_FRICTION = 0.6
+
+
+@dataclass(frozen=True)
+class ObjectModel:
+    name: str
+    static: bool
+    parts: tuple[dict, ...]
+    mass: float = 0.0
+    surface: float = 0.0
+    inside: dict | None = None
+    grasp: dict = field(default_factory=dict)
+    chain: dict | None = None
+
+
+@lru_cache(maxsize=1)
+def object_library() -> dict[str, ObjectModel]:
+    data = yaml.safe_load(OBJECTS_FILE.read_text())
+    library = {}
+    for name, d in data.items():
+        where = f"{OBJECTS_FILE.name}: {name}"
+        if not isinstance(d, dict):
+            raise SpecError(f"{where}: expected a mapping")
+        if "parts" not in d and "chain" not in d:
+            raise SpecError(f"{where}: needs `parts` or `chain`")
+        static = bool(d.get("static", False))
+        if not static and "chain" not in d and float(d.get("mass", 0.0)) <= 0.0:
+            raise SpecError(f"{where}.mass: a free object needs a positive mass")
+        library[name] = ObjectModel(name, static, tuple(d.get("parts", ())), float(d.get("mass", 0.0)),
+                                    float(d.get("surface", 0.0)), d.get("inside"), dict(d.get("grasp", {})),
+                                    d.get("chain"))
+    return library
+
+
+def get_object(name: str) -> ObjectModel:
+    library = object_library()
+    if name not in library:
+        raise SpecError(f"unknown object {name!r}; valid: {', '.join(sorted(library))}")
+    return library[name]
+
+
+def pose_to_transform(pose) -> RigidTransform:
+    pose = list(pose) + [0.0] * (6 - len(pose))
+    return RigidTransform(RollPitchYaw(pose[3:6]), pose[:3])
+
+
+def _shape(part: dict):
+    kind = part["shape"]
+    if kind == "box":
+        return Box(*part["size"])
+    if kind == "sphere":
+        return Sphere(part["radius"])
+    if kind == "cylinder":
+        return Cylinder(part["radius"], part["length"])
+    if kind == "capsule":
+        return Capsule(part["radius"], part["length"])
+    raise SpecError(f"unknown part shape {kind!r}; valid: box, sphere, cylinder, capsule")
+
+
+def _proximity(friction: float) -> ProximityProperties:
+    props = ProximityProperties()
+    props.AddProperty("material", "coulomb_friction", CoulombFriction(friction, friction))
+    props.AddProperty("material", "point_contact_stiffness", OBJECT_STIFFNESS)
+    props.AddProperty("material", "hunt_crossley_dissipation", OBJECT_DISSIPATION)
+    return props
+
+
+def _register(plant: MultibodyPlant, body: RigidBody, X_BP: RigidTransform, part: dict, name: str,
+              friction: float) -> None:
+    shape = _shape(part)
+    color = np.array(part.get("color", [0.7, 0.7, 0.7, 1.0]), float)
+    plant.RegisterVisualGeometry(body, X_BP, shape, f"{name}_visual", color)
+    if part.get("collision", True):
+        plant.RegisterCollisionGeometry(body, X_BP, shape, f"{name}_collision", _proximity(friction))
+
+
+def _unit_inertia(part: dict) -> UnitInertia:
+    kind = part["shape"]
+    if kind == "box":
+        return UnitInertia.SolidBox(*part["size"])
+    if kind == "sphere":
+        return UnitInertia.SolidSphere(part["radius"])
+    if kind in ("cylinder", "capsule"):
+        return UnitInertia.SolidCylinder(part["radius"], part["length"] + (2 * part["radius"] if kind == "capsule" else 0),
+                                         [0, 0, 1])
+    raise SpecError(f"unknown part shape {kind!r}")
+
+
+def _volume(part: dict) -> float:
+    kind = part["shape"]
+    if kind == "box":
+        return float(np.prod(part["size"]))
+    if kind == "sphere":
+        return 4.0 / 3.0 * np.pi * part["radius"] ** 3
+    return np.pi * part["radius"] ** 2 * (part["length"] + (4.0 / 3.0 * part["radius"] if kind == "capsule" else 0))
+
+
+def _rigid_inertia(model: ObjectModel) -> SpatialInertia:
+    """Parts share the mass by volume; the body frame is the object frame (bottom centre)."""
+    parts = [p for p in model.parts if p.get("collision", True)]
+    volumes = np.array([_volume(p) for p in parts])
+    total = SpatialInertia.Zero()
+    for part, vol in zip(parts, volumes):
+        m = model.mass * vol / volumes.sum()
+        X = pose_to_transform(part["pose"])
+        G = _unit_inertia(part).ReExpress(X.rotation())
+        total += SpatialInertia(m, [0, 0, 0], G).Shift(-X.translation())
+    return total
+
+
+@dataclass
+class PlacedObject:
+    """One object of a scene: its model, its body (or bodies, for a chain) and its start pose."""
+
+    name: str
+    model: ObjectModel
+    X_WO: RigidTransform
+    bodies: list = field(default_factory=list)
+
+
+def add_object(plant: MultibodyPlant, name: str, model: ObjectModel, X_WO: RigidTransform) -> PlacedObject:
+    """Add one object before Finalize; static objects are welded, others get a free body."""
+    placed = PlacedObject(name, model, X_WO)
+    if model.static:
+        for k, part in enumerate(model.parts):
+            _register(plant, plant.world_body(), X_WO @ pose_to_transform(part["pose"]), part, f"{name}_{k}",
+                      FURNITURE_FRICTION)
+        return placed
+    instance = plant.AddModelInstance(name)
+    if model.chain is not None:
+        placed.bodies = _add_chain(plant, instance, name, model.chain)
+        return placed
+    body = plant.AddRigidBody(name, instance, _rigid_inertia(model))
+    for k, part in enumerate(model.parts):
+        _register(plant, body, pose_to_transform(part["pose"]), part, f"{name}_{k}", OBJECT_FRICTION)
+    placed.bodies = [body]
+    return placed
+
+
+def _add_chain(plant: MultibodyPlant, instance, name: str, chain: dict) -> list:
+    r, length, n = float(chain["radius"]), float(chain["length"]), int(chain["links"])
+    pitch = length + 2 * r          # link spacing: capsules touch end to end
+    part = {"shape": "capsule", "radius": r, "length": length, "color": chain.get("color", [0.5, 0.5, 0.9, 1])}
+    X_along = RigidTransform(RollPitchYaw(0, np.pi / 2, 0), [0, 0, 0])  # capsule axis along the link's x
+    inertia = SpatialInertia(float(chain["mass"]), [0, 0, 0],
+                             UnitInertia.SolidCylinder(r, pitch, [1, 0, 0]))
+    bodies = []
+    for k in range(n):
+        body = plant.AddRigidBody(f"{name}_{k}", instance, inertia)
+        _register(plant, body, X_along, part, f"{name}_{k}", OBJECT_FRICTION)
+        if bodies:
+            # Joint frames at the touching ends: +pitch/2 on the parent, -pitch/2 on the child.
+            F = plant.AddFrame(FixedOffsetFrame(f"{name}_{k}_F", bodies[-1].body_frame(), RigidTransform([pitch / 2, 0, 0])))
+            M = plant.AddFrame(FixedOffsetFrame(f"{name}_{k}_M", body.body_frame(), RigidTransform([-pitch / 2, 0, 0])))
+            plant.AddJoint(BallRpyJoint(f"{name}_joint_{k}", F, M, damping=float(chain.get("damping", 0.002))))
+        bodies.append(body)
+    return bodies
+
+
+def chain_pitch(chain: dict) -> float:
+    return float(chain["length"]) + 2 * float(chain["radius"])
+
+
+def set_start_pose(plant: MultibodyPlant, context, placed: PlacedObject) -> None:
+    """Put a free object at its start pose, at rest (a chain lies straight along its x)."""
+    if not placed.bodies:
+        return
+    first = placed.bodies[0]
+    if placed.model.chain is not None:
+        chain = placed.model.chain
+        n, pitch, r = len(placed.bodies), chain_pitch(chain), float(chain["radius"])
+        X = placed.X_WO @ RigidTransform([-(n - 1) / 2 * pitch, 0, r])
+    else:
+        X = placed.X_WO
+    plant.SetFreeBodyPose(context, first, X)

@@ -1,0 +1,302 @@
+"""The seven household tasks: scene layout, instructions, randomization and milestone scoring.
+
+A task file in `models/tasks/` places objects from `models/objects.yaml` (`on:` a fixture's
+surface, `on_inside:` a container's floor) with per-seed ranges, names the target and the
+out-of-distribution change. Scoring follows the paper: three milestones per task, achieved in
+order from the simulator state; the normalized score is achieved / 3 x 100.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+import yaml
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from controllers.robot_spec import SpecError
+
+from .paths import MODELS_DIR
+from .scene import ObjectModel, get_object
+
+TASKS_DIR = MODELS_DIR / "tasks"
+LIFT_HEIGHT = 0.04         # m above the start height that counts as lifted
+HOLD_DISTANCE = 0.08       # m from a grasp point to the hand that counts as held by it
+RELEASE_DISTANCE = 0.10    # m: a hand farther than this from the object has let go
+REST_SPEED = 0.05          # m/s: an object slower than this is at rest
+
+
+def task_names() -> list[str]:
+    return sorted(p.stem for p in TASKS_DIR.glob("*.yaml"))
+
+
+@dataclass(frozen=True)
+class ItemSpec:
+    name: str
+    object: str
+    pose: dict
+    on: str | None = None
+    on_inside: str | None = None
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    name: str
+    title: str
+    duration: float
+    instructions: tuple[str, ...]
+    robot_start: dict
+    items: tuple[ItemSpec, ...]
+    target: dict
+    ood: dict = field(default_factory=dict)
+    ood_items: tuple[ItemSpec, ...] = ()
+
+    def item(self, name: str) -> ItemSpec:
+        for it in self.items + self.ood_items:
+            if it.name == name:
+                return it
+        raise KeyError(name)
+
+
+def _item(d: dict, where: str) -> ItemSpec:
+    for key in ("name", "object"):
+        if key not in d:
+            raise SpecError(f"{where}: missing field `{key}`")
+    get_object(d["object"])  # unknown objects are named with the valid ones
+    return ItemSpec(str(d["name"]), str(d["object"]), dict(d.get("pose", {})), d.get("rests_on"), d.get("inside_of"))
+
+
+@lru_cache(maxsize=None)
+def load_task(name: str) -> TaskSpec:
+    """Read `models/tasks/<name>.yaml`; unknown names list the valid ones."""
+    path = TASKS_DIR / f"{name}.yaml"
+    if not path.exists():
+        raise SpecError(f"unknown task {name!r}; valid: {', '.join(task_names())}")
+    data = yaml.safe_load(path.read_text())
+    where = path.name
+    for key in ("name", "duration", "instructions", "items", "target"):
+        if key not in data:
+            raise SpecError(f"{where}: missing field `{key}`")
+    items = tuple(_item(d, f"{where}: items[{k}]") for k, d in enumerate(data["items"]))
+    names = {it.name for it in items}
+    for it in items:
+        for parent in (it.on, it.on_inside):
+            if parent is not None and parent not in names:
+                raise SpecError(f"{where}: item {it.name!r} is placed on unknown item {parent!r}")
+    return TaskSpec(
+        name=str(data["name"]), title=str(data.get("title", name)), duration=float(data["duration"]),
+        instructions=tuple(data["instructions"]), robot_start=dict(data.get("robot_start", {})), items=items,
+        target=dict(data["target"]), ood=dict(data.get("ood", {})),
+        ood_items=tuple(_item(d, f"{where}: ood_items[{k}]") for k, d in enumerate(data.get("ood_items", []))))
+
+
+def _draw(value, rng: np.random.Generator) -> float:
+    if isinstance(value, (list, tuple)):
+        lo, hi = value
+        return float(rng.uniform(lo, hi))
+    return float(value)
+
+
+@dataclass
+class TaskInstance:
+    """One seeded draw of a task: where everything starts and what the robot is told."""
+
+    spec: TaskSpec
+    seed: int
+    ood: bool
+    instruction: str
+    robot_start: tuple[float, float, float]                  # x, y, yaw
+    poses: dict[str, RigidTransform]                          # item -> X_WO at the start
+    models: dict[str, ObjectModel]
+
+    def surface_pose(self, name: str) -> RigidTransform:
+        """X_WS: the item's frame lifted to its top surface."""
+        return self.poses[name] @ RigidTransform([0, 0, self.models[name].surface])
+
+
+def sample_instance(spec: TaskSpec, seed: int, ood: bool = False) -> TaskInstance:
+    """Draw the start of one episode; the same seed gives the same scene and instruction."""
+    rng = np.random.default_rng(seed)
+    instruction = str(spec.instructions[int(rng.integers(len(spec.instructions)))])
+    rs = spec.robot_start
+    start = [_draw(rs.get(k, 0.0), rng) for k in ("x", "y", "yaw")]
+    if ood and "robot_start" in spec.ood:
+        start[0] += spec.ood["robot_start"][0]
+        start[1] += spec.ood["robot_start"][1]
+    items = spec.items + (spec.ood_items if ood else ())
+    poses: dict[str, RigidTransform] = {}
+    models = {it.name: get_object(it.object) for it in items}
+    for it in items:   # parents come first in the file
+        x, y, yaw = (_draw(it.pose.get(k, 0.0), rng) for k in ("x", "y", "yaw"))
+        X_PO = RigidTransform(RollPitchYaw(0, 0, yaw), [x, y, 0.0])
+        if it.on is not None:
+            X_WO = poses[it.on] @ RigidTransform([0, 0, models[it.on].surface]) @ X_PO
+        elif it.on_inside is not None:
+            X_WO = poses[it.on_inside] @ RigidTransform([0, 0, models[it.on_inside].inside["floor"]]) @ X_PO
+        else:
+            X_WO = X_PO
+        if ood and it.name in spec.ood:   # what stands on a moved item moves with it
+            dx, dy = spec.ood[it.name]
+            X_WO = RigidTransform([dx, dy, 0.0]) @ X_WO
+        poses[it.name] = X_WO
+    return TaskInstance(spec, seed, ood, instruction, tuple(start), poses, models)
+
+
+# ---------------------------------------------------------------- scoring
+
+@dataclass
+class SceneState:
+    """What the scorer reads from the simulator at one instant (all world frame)."""
+
+    t: float
+    objects: dict[str, list[RigidTransform]]       # free item -> pose of each of its bodies
+    speeds: dict[str, float]                       # free item -> max body speed, m/s
+    grasp_points: dict[str, np.ndarray]            # gripper side -> grasp point
+    pelvis: RigidTransform
+    pelvis_drop: float                             # m below the nominal standing height
+
+
+def _inside(p_W: np.ndarray, inst: TaskInstance, container: str, *, above: float = 0.02) -> bool:
+    model = inst.models[container]
+    X_WC = inst.poses[container]
+    p_C = X_WC.inverse() @ p_W
+    sx, sy = model.inside["size"]
+    return bool(abs(p_C[0]) <= sx / 2 and abs(p_C[1]) <= sy / 2
+                and model.inside["floor"] - 0.02 <= p_C[2] <= model.inside["rim"] + above)
+
+
+def _over_surface(p_W: np.ndarray, inst: TaskInstance, fixture: str, margin: float = 0.0) -> bool:
+    X_WS = inst.surface_pose(fixture)
+    p = X_WS.inverse() @ p_W
+    top = [pt for pt in inst.models[fixture].parts][0]["size"]   # the first part is the top
+    return bool(abs(p[0]) <= top[0] / 2 + margin and abs(p[1]) <= top[1] / 2 + margin)
+
+
+class Scorer:
+    """Three ordered milestones for one task instance, latched as they are reached."""
+
+    def __init__(self, inst: TaskInstance):
+        self.inst = inst
+        self.target = inst.spec.target
+        self.achieved = [False, False, False]
+        self.times: list[float | None] = [None, None, None]
+        self.z0: dict[str, float] | None = None
+        self.first_item: str | None = None
+        self._checks = getattr(self, f"_{inst.spec.name}")
+
+    @property
+    def score(self) -> float:
+        return 100.0 * sum(self.achieved) / 3.0
+
+    @property
+    def done(self) -> bool:
+        return all(self.achieved)
+
+    def update(self, s: SceneState) -> None:
+        if self.z0 is None:
+            self.z0 = {k: float(np.mean([X.translation()[2] for X in v])) for k, v in s.objects.items()}
+        k = sum(self.achieved)
+        while k < 3 and self._checks(k, s):
+            self.achieved[k], self.times[k] = True, s.t
+            k += 1
+
+    # -- predicates
+    def _p(self, s: SceneState, item: str) -> np.ndarray:
+        return np.mean([X.translation() for X in s.objects[item]], axis=0)
+
+    def _lifted(self, s: SceneState, item: str, dz: float = LIFT_HEIGHT) -> bool:
+        return float(self._p(s, item)[2]) > self.z0[item] + dz
+
+    def _grasp_points(self, s: SceneState, item: str) -> list[np.ndarray]:
+        """Where a hand holds the item: its grasp points, or each body's origin (a chain)."""
+        grasp = self.inst.models[item].grasp
+        if self.inst.models[item].chain is not None or not grasp:
+            return [X.translation() for X in s.objects[item]]
+        X = s.objects[item][0]
+        return [X @ np.asarray(p, float) for p in grasp.values()]
+
+    def _hand_near(self, s: SceneState, item: str, side: str | None = None, d: float = HOLD_DISTANCE) -> bool:
+        pts = self._grasp_points(s, item)
+        sides = [side] if side else list(s.grasp_points)
+        return any(min(np.linalg.norm(p - s.grasp_points[h]) for p in pts) < d for h in sides)
+
+    def _released(self, s: SceneState, item: str) -> bool:
+        return not self._hand_near(s, item, d=RELEASE_DISTANCE) and s.speeds[item] < REST_SPEED
+
+    def _held(self, s: SceneState, item: str, sides=(None,)) -> bool:
+        return self._lifted(s, item) and all(self._hand_near(s, item, side) for side in sides)
+
+    def _transfer(self, k: int, s: SceneState, sides) -> bool:
+        item, table = self.target["item"], self.target["onto"]
+        p = self._p(s, item)
+        if k == 0:
+            return self._held(s, item, sides)
+        if k == 1:
+            return self._held(s, item, sides) and _over_surface(p, self.inst, table, margin=0.1)
+        surface_z = self.inst.surface_pose(table).translation()[2]
+        return (_over_surface(p, self.inst, table) and abs(min(X.translation()[2] for X in s.objects[item]) - surface_z) < 0.03
+                and self._released(s, item))
+
+    def _box_transfer(self, k: int, s: SceneState) -> bool:
+        return self._transfer(k, s, ("left", "right"))
+
+    def _basket_transfer(self, k: int, s: SceneState) -> bool:
+        return self._transfer(k, s, ("right",))
+
+    def _toy_storage(self, k: int, s: SceneState) -> bool:
+        item, box = self.target["item"], self.target["into"]
+        p = self._p(s, item)
+        if k == 0:
+            return self._held(s, item)
+        if k == 1:
+            X_WC = self.inst.poses[box]
+            return self._held(s, item) and np.linalg.norm((X_WC.inverse() @ p)[:2]) < 0.35
+        return _inside(p, self.inst, box) and self._released(s, item)
+
+    def _table_tidy(self, k: int, s: SceneState) -> bool:
+        items, tray = self.target["items"], self.target["into"]
+        inside = [it for it in items if _inside(self._p(s, it), self.inst, tray) and self._released(s, it)]
+        if k == 0:
+            return any(self._held(s, it) for it in items) or bool(inside)
+        return len(inside) >= k
+
+    def _ball_tossing(self, k: int, s: SceneState) -> bool:
+        item, bin_, line = self.target["item"], self.target["into"], self.target["line"]
+        if k == 0:
+            return self._held(s, item)
+        if k == 1:
+            X_WL = self.inst.poses[line]
+            d = abs((X_WL.inverse() @ s.pelvis.translation())[0])   # distance across the line
+            return self._held(s, item) and d < 0.45
+        return _inside(self._p(s, item), self.inst, bin_)
+
+    def _laundry_loading(self, k: int, s: SceneState) -> bool:
+        item, washer = self.target["item"], self.target["into"]
+        if k == 0:
+            return self._lifted(s, item, 0.08) and self._hand_near(s, item)
+        if k == 1:
+            return self._hand_near(s, item) and self._squatted_at(s, washer)
+        return self._links_inside(s, item, washer) and not self._hand_near(s, item, d=0.05)
+
+    def _clothes_retrieval(self, k: int, s: SceneState) -> bool:
+        item, basket, washer = self.target["item"], self.target["into"], self.target["squat"]
+        if k == 0:
+            return self._squatted_at(s, washer)
+        if k == 1:
+            return self._hand_near(s, item) and not any(
+                _inside(X.translation(), self.inst, washer, above=0.0) for X in s.objects[item])
+        return self._links_inside(s, item, basket) and self._released(s, item)
+
+    def _links_inside(self, s: SceneState, item: str, container: str) -> bool:
+        links = s.objects[item]
+        return sum(_inside(X.translation(), self.inst, container) for X in links) >= (len(links) + 1) // 2
+
+    def _squatted_at(self, s: SceneState, fixture: str) -> bool:
+        X_WF = self.inst.poses[fixture]
+        front = X_WF @ np.array([self.inst.models[fixture].inside.get("opening", 0.0), 0.0, 0.0])
+        return s.pelvis_drop > 0.07 and np.linalg.norm((s.pelvis.translation() - front)[:2]) < 0.75
+
+    def summary(self) -> dict:
+        return {"score": self.score, "milestones": list(self.achieved),
+                "milestone_times_s": list(self.times)}
