@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 from pathlib import Path
 
+from .executor import add_executor_args
 from .report import print_rows, print_table, write_json
 
 DEMO_RECORD = "out/demo.html"
@@ -42,10 +44,39 @@ SEED_COLUMNS = ["seed", "fell", "fall_time_s", "distance_m", "steps", "velocity_
                 "foot_slip_max_m", "qp_failures", "mpc_failures", "rtf"]
 
 
+TASK_COLUMNS = ["seed", "score", "milestones", "fell", "duration_s", "wall_time_s", "qp_failures"]
+
+
+def cmd_sim_task(args) -> int:
+    from .episodes import RolloutConfig, rollout_worker
+
+    seeds = parse_seeds(args.seeds) if args.seeds else [args.seed]
+    runs = []
+    for seed in seeds:
+        cfg = RolloutConfig(args.task, seed, ood=args.ood, policy=args.policy, noise=args.noise, robot=args.robot,
+                            duration=args.duration, record_html=args.record)
+        runs.append(rollout_worker(cfg))
+    if len(runs) == 1:
+        r = dict(runs[0])
+        events = r.pop("expert_events", None)
+        print_table(r, title=f"sim --task {args.task} ({args.policy}, seed {r['seed']}{', ood' if args.ood else ''})")
+        if events:
+            print_rows([{"t": t, "event": what, "details": json.dumps(d, default=float)} for t, what, d in events],
+                       ["t", "event", "details"], title="expert timeline")
+        write_json(args.json, runs[0])
+        return 0
+    print_rows(runs, TASK_COLUMNS, title=f"sim --task {args.task}: {len(runs)} seeds")
+    write_json(args.json, {"task": args.task, "policy": args.policy, "runs": runs})
+    return 0
+
+
 def cmd_sim(args) -> int:
     from tqdm import tqdm
 
     from .sim import run_scenario
+
+    if args.task:
+        return cmd_sim_task(args)
 
     if args.seeds:
         runs = []
@@ -129,6 +160,54 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _tasks_arg(text: str) -> list[str]:
+    from .tasks import load_task, task_names
+
+    names = task_names() if text == "all" else [t.strip() for t in text.split(",") if t.strip()]
+    for name in names:
+        load_task(name)          # unknown names list the valid ones
+    return names
+
+
+def cmd_collect(args) -> int:
+    from .episodes import collect
+    from .executor import resolve_backend
+
+    summary = collect(args.task, args.episodes, args.out, robot=args.robot, noise=args.noise,
+                      keep_failed=args.keep_failed, workers=args.workers, backend=resolve_backend(args),
+                      ray_address=args.ray_address, first_seed=args.first_seed, duration=args.duration)
+    print_table(summary, title=f"collect {args.task}")
+    write_json(args.json, summary)
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from .episodes import evaluate
+    from .executor import resolve_backend
+
+    tasks = _tasks_arg(args.tasks)
+    seeds = parse_seeds(args.seeds) if "-" in args.seeds or "," in args.seeds else list(range(int(args.seeds)))
+    partial = Path(args.json).with_suffix(".partial.jsonl") if args.json else None
+
+    def keep(_i, r):                 # finished rollouts survive an interrupted evaluation
+        if partial is not None:
+            partial.parent.mkdir(parents=True, exist_ok=True)
+            with partial.open("a") as f:
+                f.write(json.dumps({k: v for k, v in r.items() if k not in ("recording", "expert_events", "traceback")},
+                                   default=float) + "\n")
+
+    result = evaluate(args.policy, tasks, seeds, ood=args.ood, robot=args.robot, workers=args.workers,
+                      backend=resolve_backend(args), ray_address=args.ray_address, on_result=keep)
+    rows = [{"task": t, **v} for t, v in result["tasks"].items()]
+    rows.append({"task": "average", "score": result["average_score"]})
+    print_rows(rows, ["task", "score", "success", "rollouts", "falls", "errors", "milestone_rates"],
+               title=f"eval {args.policy}{' (ood)' if args.ood else ''}: normalized milestone score, {len(seeds)} seeds")
+    write_json(args.json, result)
+    if partial is not None and partial.exists():
+        partial.unlink()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="haf-drake", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
@@ -139,7 +218,40 @@ def build_parser() -> argparse.ArgumentParser:
                                    "Pinocchio + OSQP whole-body controller in the loop.")
     _common(p, scenario=True)
     p.add_argument("--seeds", help="run several seeds (e.g. 0-9 or 0,3,5) and print one row per seed")
+    p.add_argument("--task", help="run a household task instead of a scenario (models/tasks/TASK.yaml)")
+    p.add_argument("--policy", default="scripted", help="--task: who drives the robot; default: scripted (the expert)")
+    p.add_argument("--ood", action="store_true", help="--task: the out-of-distribution variant")
+    p.add_argument("--noise", type=float, default=0.0, help="--task: DART noise of the scripted expert; default: 0")
     p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("collect", help="collect scripted demonstrations into a LeRobot v3 dataset",
+                       description="Roll out the scripted expert on seeds 0, 1, ... and write the successful "
+                                   "episodes (head video, observation.state, action, instruction, score, "
+                                   "milestones, privileged object poses) as a LeRobot v3 dataset. Resumable: "
+                                   "rerun the same command to finish an interrupted collection.")
+    p.add_argument("--task", required=True, help="task name (models/tasks)")
+    p.add_argument("--episodes", type=int, required=True, help="number of episodes to keep")
+    p.add_argument("--out", required=True, help="dataset folder (created, or resumed if it holds this task)")
+    p.add_argument("--noise", type=float, default=0.0, help="DART noise scale (rad, m/s) on the executed command")
+    p.add_argument("--keep-failed", action="store_true", help="also keep episodes that did not reach all milestones")
+    p.add_argument("--first-seed", type=int, default=0, help="first seed to try; default: 0")
+    p.add_argument("--duration", type=float, help="cut episodes at this many simulated seconds (default: the task's)")
+    p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
+    p.add_argument("--json", metavar="PATH", help="write the collection summary to PATH")
+    add_executor_args(p)
+    p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser("eval", help="normalized milestone scores of a policy over tasks and seeds",
+                       description="Roll out a policy on each task and seed and print the per-task normalized "
+                                   "milestone score (achieved / 3 x 100), as the paper's Table 1.")
+    p.add_argument("--policy", default="scripted", help="policy; default: scripted")
+    p.add_argument("--tasks", default="all", help="comma separated task names, or all; default: all")
+    p.add_argument("--seeds", default="10", help="a count N (seeds 0..N-1) or a list/range (0-19, 3,5); default: 10")
+    p.add_argument("--ood", action="store_true", help="the out-of-distribution variants")
+    p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
+    p.add_argument("--json", metavar="PATH", help="write per-rollout and per-task results to PATH")
+    add_executor_args(p)
+    p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("demo", help="the upper-body demo, recorded to a Meshcat replay",
                        description="Run the upper_body scenario and write a standalone Meshcat replay.")
@@ -184,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError, RuntimeError) as err:
         print(f"haf-drake: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -57,20 +57,38 @@ class ScriptedExpert(TaskPolicy):
         self.obs: Observation | None = None
         self.rng = np.random.default_rng(self.seed + 7919)
         self.perturb = np.zeros(layout.dim)
+        self.last_label = self.cmd.copy()
         self.events: list[tuple[float, str, dict]] = []   # (t, what, details): the script's timeline
         self._xy = None
+        self.heading = 0.0                   # the heading the expert has commanded (see walk_to)
         self.ik_error = {s: 0.0 for s in SIDES}
-        self.script = SCRIPTS[inst.spec.name](self, inst)
+        # IK restarts: the nominal arm and a forward-reaching one (elbow bent, hand ahead).
+        mirror = {"left": 1.0, "right": -1.0}
+        self.ready = {s: (layout.nominal[self.arm_idx[s]],
+                          np.array([0.0, 0.3 * mirror[s], 0.0, -1.4, 0.0, 0.0, 0.0])) for s in SIDES}
+        self.script = self._run(SCRIPTS[inst.spec.name])
+
+    def _run(self, script):
+        """Raise the hands above table height first (hanging hands sit just under a table top)."""
+        yield from self.arms_ready()
+        yield from script(self, self.inst)
 
     def act(self, obs: Observation) -> np.ndarray:
         self.obs = obs
-        # The pelvis sways with every step: stances are judged on a filtered position.
-        self._xy = obs.q[:2].copy() if self._xy is None else 0.85 * self._xy + 0.15 * obs.q[:2]
+        # The pelvis sways with every step: stances are judged on a filtered position, its lag
+        # (tau = 0.28 s) compensated by the filtered velocity.
+        c, s = np.cos(base_yaw(obs.q)), np.sin(base_yaw(obs.q))
+        v_W = np.array([c * obs.state[-3] - s * obs.state[-2], s * obs.state[-3] + c * obs.state[-2]])
+        if self._xy is None:
+            self._xy, self._vxy = obs.q[:2].copy(), v_W
+        self._xy = 0.85 * self._xy + 0.15 * obs.q[:2]
+        self._vxy = 0.85 * self._vxy + 0.15 * v_W
         try:
             next(self.script)
         except StopIteration:
             self.cmd[self.layout.index("walk")] = 0.0
             self.cmd[[self.layout.index(n) for n in ("vx", "vy", "yaw_rate")]] = 0.0
+        self.last_label = self.cmd.copy()           # the dataset's action: the clean command
         if self.noise <= 0.0:
             return self.cmd.copy()
         return self._perturbed(self.cmd)
@@ -86,9 +104,6 @@ class ScriptedExpert(TaskPolicy):
         self.perturb = 0.9 * self.perturb + 0.1 * self.rng.normal(0.0, 1.0, self.layout.dim) * scale * 3.0
         return np.clip(cmd + self.perturb, self.layout.low, self.layout.high)
 
-    def executed_label(self) -> np.ndarray:
-        return self.cmd.copy()
-
     # -- what the expert knows (privileged)
     @property
     def yaw(self) -> float:
@@ -96,7 +111,7 @@ class ScriptedExpert(TaskPolicy):
 
     @property
     def xy(self) -> np.ndarray:
-        return self._xy.copy()
+        return self._xy + 0.28 * self._vxy
 
     def note(self, what: str, **details) -> None:
         self.events.append((round(self.obs.t, 2), what, details))
@@ -119,28 +134,56 @@ class ScriptedExpert(TaskPolicy):
         for _ in range(max(1, int(round(seconds / 0.05)))):
             yield
 
-    def walk_to(self, x: float, y: float, yaw: float, *, tol: float = 0.03, tol_yaw: float = 0.04,
+    def walk_to(self, x: float, y: float, yaw: float, *, tol: float = 0.03, tol_yaw: float = 0.03,
                 timeout: float = 40.0):
-        """Walk to a stance: face the goal while far, then close in holonomically, then stop."""
+        """Walk to a stance as a teleoperator does: turn towards it, walk, turn to the final
+        heading while closing the last centimetres, stop.
+
+        Heading errors are taken against the heading the expert has commanded (the integral of
+        its yaw-rate commands, which is where the gait puts the feet), not the lagging pelvis.
+        """
         t_end = self.obs.t + timeout
-        self.note("walk_to", goal=[round(x, 3), round(y, 3), round(yaw, 3)])
-        while self.obs.t < t_end:
-            d = np.array([x, y]) - self.xy
-            dist = float(np.linalg.norm(d))
-            heading = float(np.arctan2(d[1], d[0])) if dist > 0.5 else yaw
-            e_yaw = _wrap(heading - self.yaw)
-            c, s = np.cos(self.yaw), np.sin(self.yaw)
-            ex, ey = c * d[0] + s * d[1], -s * d[0] + c * d[1]
-            if dist < tol and abs(_wrap(yaw - self.yaw)) < tol_yaw:
+        goal = np.array([x, y])
+        self.note("walk_to", goal=[round(float(x), 3), round(float(y), 3), round(float(yaw), 3)])
+        self.heading = self.yaw
+
+        def drive(vx: float, vy: float, yaw_rate: float) -> None:
+            self.set(walk=1.0, vx=vx, vy=vy, yaw_rate=yaw_rate)
+            self.heading += yaw_rate * 0.05
+            # Look where you go (a head turned far aside while turning in place upsets the gait).
+            look = _wrap(float(np.arctan2(*(goal - self.xy)[::-1])) - self.yaw)
+            self.set(pan=float(np.clip(look, -0.5, 0.5)), tilt=0.35)
+
+        def errors():
+            d = goal - self.xy
+            c, s = np.cos(self.heading), np.sin(self.heading)
+            return d, c * d[0] + s * d[1], -s * d[0] + c * d[1]
+
+        d, _, _ = errors()
+        if np.linalg.norm(d) > 0.3:
+            bearing = float(np.arctan2(d[1], d[0]))
+            while self.obs.t < t_end and abs(_wrap(bearing - self.heading)) > 0.02:   # turn towards it
+                drive(0.0, 0.0, float(np.clip(1.5 * _wrap(bearing - self.heading), -0.3, 0.3)))
+                yield
+            while self.obs.t < t_end:                                               # walk there
+                d, ex, ey = errors()
+                if ex < 0.06:
+                    break
+                bearing = float(np.arctan2(d[1], d[0]))
+                drive(float(np.clip(0.8 * ex, 0.06, 0.3)), float(np.clip(0.8 * ey, -0.05, 0.05)),
+                      float(np.clip(0.5 * _wrap(bearing - self.heading), -0.1, 0.1)))
+                yield
+        while self.obs.t < t_end:                                                   # final heading
+            d, ex, ey = errors()
+            e_yaw = _wrap(yaw - self.heading)
+            if np.linalg.norm(d) < tol and abs(e_yaw) < tol_yaw:
                 break
-            slow = 1.0 if abs(e_yaw) < 0.5 else 0.3          # turn first, then go
-            k = 0.8                                            # m/s per m: slow down before the stop steps
-            self.set(walk=1.0, vx=float(np.clip(k * ex * slow, -0.15, 0.3)),
-                     vy=float(np.clip(k * ey * slow, -0.1, 0.1)), yaw_rate=float(np.clip(1.2 * e_yaw, -0.35, 0.35)))
+            drive(float(np.clip(0.8 * ex, -0.1, 0.1)), float(np.clip(0.8 * ey, -0.08, 0.08)),
+                  float(np.clip(1.5 * e_yaw, -0.3, 0.3)))
             yield
         self.set(walk=0.0, vx=0.0, vy=0.0, yaw_rate=0.0)
         yield from self.wait(1.6)                              # the stop steps and settling
-        self.note("stance", error=[round(float(v), 3) for v in (np.array([x, y]) - self.obs.q[:2])],
+        self.note("stance", error=[round(float(v), 3) for v in (goal - self.obs.q[:2])],
                   yaw_error=round(_wrap(yaw - self.yaw), 3))
 
     def look_at(self, p_W: np.ndarray) -> None:
@@ -196,12 +239,20 @@ class ScriptedExpert(TaskPolicy):
                           if c.joint and c.joint.startswith(f"arm_{side}_")]) + 7
         q[arm_q] = self.cmd[idx]                               # continue from the commanded arm
         res = self.ik.solve(q, side, p_W, R_W, orientation_weight=0.3, iterations=25)
+        if res.position_error > 0.02:       # stuck near a limit: try again from the ready postures
+            res2 = self.ik.solve(q, side, p_W, R_W, orientation_weight=0.3, iterations=60, seeds=self.ready[side])
+            res = res2 if res2.position_error < res.position_error else res
         self.ik_error[side] = res.position_error
-        self.cmd[idx] = np.clip(res.q_arm, self.layout.low[idx], self.layout.high[idx])
+        if res.position_error < 0.05:       # otherwise hold the arm rather than thrash
+            self.cmd[idx] = np.clip(res.q_arm, self.layout.low[idx], self.layout.high[idx])
 
     def arms_home(self, sides=SIDES, settle: float = 1.0):
+        """Back to the ready posture: elbows bent, hands ahead at chest height."""
+        yield from self.arms_ready(sides, settle)
+
+    def arms_ready(self, sides=SIDES, settle: float = 1.0):
         for s in sides:
-            self.cmd[self.arm_idx[s]] = self.layout.nominal[self.arm_idx[s]]
+            self.cmd[self.arm_idx[s]] = self.ready[s][1]
         yield from self.wait(settle)
 
     # -- composite skills
@@ -225,6 +276,16 @@ class ScriptedExpert(TaskPolicy):
             self.cmd[self.grip_idx[s]] = 0.0
         yield from self.wait(1.0)
         yield from self.move_hands({s: self._hand(s) + [0, 0, lift] for s in sides}, speed=0.08, down=down)
+
+    def pick_point(self, p_W: np.ndarray, side: str, *, lift: float = LIFT, down: float = np.pi / 4):
+        """Pick whatever is at p_W (e.g. a link of a cloth) with one hand."""
+        self.cmd[self.grip_idx[side]] = 1.0
+        d = _fingers_dir(self.yaw, down)
+        yield from self.move_hands({side: p_W - APPROACH * d + [0, 0, 0.03]}, speed=0.25, down=down)
+        yield from self.move_hands({side: p_W}, speed=0.08, settle=0.4, down=down)
+        self.cmd[self.grip_idx[side]] = 0.0
+        yield from self.wait(1.0)
+        yield from self.move_hands({side: self._hand(side) + [0, 0, lift]}, speed=0.08, down=down)
 
     def release(self, sides, *, retreat: float = 0.10):
         for s in sides:
@@ -354,14 +415,71 @@ def ball_tossing(ex: ScriptedExpert, inst: TaskInstance):
     yield from ex.arms_home(("right",))
 
 
+def _drum_point(inst: TaskInstance, washer: str, depth: float, height: float) -> np.ndarray:
+    """A point in the washer's drum: `depth` behind the opening, `height` above the drum floor."""
+    inside = inst.models[washer].inside
+    return inst.poses[washer] @ np.array([inside["opening"] + depth, 0.0, inside["floor"] + height])
+
+
+def _washer_stance(ex: ScriptedExpert, inst: TaskInstance, washer: str, p_W: np.ndarray, free_sides=SIDES):
+    """Face the washer with `p_W` in reach of the right hand, squat and bend to the opening.
+    Free arms hang first: bending 40 kg of upper body with both arms out exceeds the waist's torque."""
+    yield from ex.walk_to(*ex.stance_for(p_W, _approach_yaw(inst, washer), -HAND_LATERAL))
+    ex.look_at(p_W)
+    for side in free_sides:
+        ex.cmd[ex.arm_idx[side]] = ex.layout.nominal[ex.arm_idx[side]]
+    yield from ex.posture(squat=-0.15, pitch=0.40, settle=2.5)
+
+
+def _in_front(ex: ScriptedExpert, p_W: np.ndarray, distance: float) -> np.ndarray:
+    """The point `distance` back from p_W along the robot's heading (same height)."""
+    return np.asarray(p_W) - distance * np.array([np.cos(ex.yaw), np.sin(ex.yaw), 0.0])
+
+
 def laundry_loading(ex: ScriptedExpert, inst: TaskInstance):
-    yield from ex.wait(1.0)
-    raise NotImplementedError("laundry_loading expert not written yet")
+    item, washer = inst.spec.target["item"], inst.spec.target["into"]
+    yaw0 = _approach_yaw(inst, "table")
+    links = ex.obs.scene.objects[item]
+    grab = len(links) // 2 - 1                      # a middle link: the rest hangs either side
+    p = links[grab].translation()
+    ex.look_at(p)
+    yield from ex.walk_to(*ex.stance_for(p, yaw0, -HAND_LATERAL))
+    p = ex.obs.scene.objects[item][grab].translation()
+    yield from ex.pick_point(p, "right", lift=0.20)
+    back = ex.xy - 0.30 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
+    yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
+    p_in = _drum_point(inst, washer, 0.22, 0.24)
+    yield from _washer_stance(ex, inst, washer, p_in, free_sides=("left",))
+    yield from ex.move_hands({"right": _in_front(ex, p_in, 0.32)}, speed=0.1, down=0.3)   # level with the opening
+    yield from ex.move_hands({"right": p_in}, speed=0.08, down=0.3)                      # then straight in
+    yield from ex.release(("right",), retreat=0.15)
+    yield from ex.posture(squat=0.0, pitch=0.0, settle=1.5)
+    yield from ex.arms_home(("right",))
 
 
 def clothes_retrieval(ex: ScriptedExpert, inst: TaskInstance):
-    yield from ex.wait(1.0)
-    raise NotImplementedError("clothes_retrieval expert not written yet")
+    item, basket, washer = inst.spec.target["item"], inst.spec.target["into"], inst.spec.target["squat"]
+    links = ex.obs.scene.objects[item]
+    X_WW = inst.poses[washer]
+    # The link nearest the opening.
+    grab = int(np.argmin([(X_WW.inverse() @ X.translation())[0] for X in links]))
+    p = links[grab].translation()
+    yield from _washer_stance(ex, inst, washer, p)
+    p = ex.obs.scene.objects[item][grab].translation() + [0, 0, 0.01]
+    yield from ex.move_hands({"right": _in_front(ex, p, 0.30) + [0, 0, 0.06]}, speed=0.1, down=0.3)
+    yield from ex.pick_point(p, "right", lift=0.05, down=0.3)
+    out = ex._hand("right") - 0.35 * np.r_[np.cos(ex.yaw), np.sin(ex.yaw), 0.0] + [0, 0, 0.05]
+    yield from ex.move_hands({"right": out}, speed=0.08)
+    yield from ex.posture(squat=0.0, pitch=0.1, settle=2.0)
+    back = ex.xy - 0.30 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
+    yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
+    X_WB = inst.poses[basket]
+    p_drop = X_WB @ np.array([0.0, 0.0, inst.models[basket].inside["rim"] + 0.20])
+    yield from ex.walk_to(*ex.stance_for(p_drop, _approach_yaw(inst, "basket_stand"), -HAND_LATERAL))
+    ex.look_at(p_drop)
+    yield from ex.move_hands({"right": p_drop}, speed=0.1)
+    yield from ex.release(("right",))
+    yield from ex.arms_home(("right",))
 
 
 SCRIPTS = {f.__name__: f for f in (box_transfer, basket_transfer, toy_storage, table_tidy, ball_tossing,

@@ -126,7 +126,9 @@ class PolicyCommandSystem(LeafSystem):
         if self.record:
             self.frames.append(image)
             self.states.append(obs.state)
-            self.actions.append(cmd.astype(np.float32))
+            # DART: a noisy expert executes `cmd` but labels the step with its clean command.
+            label = getattr(self.policy, "last_label", None)
+            self.actions.append(np.asarray(cmd if label is None else label, np.float32))
             self.object_poses.append(_flat_poses(scene))
         self.tick += 1
 

@@ -35,14 +35,14 @@ storage_box:          # an open box on a stand, toys are dropped into it
 
 tray:                 # a container on a table top (Table Tidy)
   static: true
-  surface: 0.71
+  surface: 0.01
   parts:
-    - {shape: box, size: [0.24, 0.30, 0.01], pose: [0, 0, 0.705], color: [0.2, 0.6, 0.3, 1]}
-    - {shape: box, size: [0.24, 0.01, 0.07], pose: [0, 0.145, 0.745], color: [0.2, 0.6, 0.3, 1]}
-    - {shape: box, size: [0.24, 0.01, 0.07], pose: [0, -0.145, 0.745], color: [0.2, 0.6, 0.3, 1]}
-    - {shape: box, size: [0.01, 0.28, 0.07], pose: [0.115, 0, 0.745], color: [0.2, 0.6, 0.3, 1]}
-    - {shape: box, size: [0.01, 0.28, 0.07], pose: [-0.115, 0, 0.745], color: [0.2, 0.6, 0.3, 1]}
-  inside: {size: [0.22, 0.28], floor: 0.71, rim: 0.78}
+    - {shape: box, size: [0.24, 0.30, 0.01], pose: [0, 0, 0.005], color: [0.2, 0.6, 0.3, 1]}
+    - {shape: box, size: [0.24, 0.01, 0.07], pose: [0, 0.145, 0.045], color: [0.2, 0.6, 0.3, 1]}
+    - {shape: box, size: [0.24, 0.01, 0.07], pose: [0, -0.145, 0.045], color: [0.2, 0.6, 0.3, 1]}
+    - {shape: box, size: [0.01, 0.28, 0.07], pose: [0.115, 0, 0.045], color: [0.2, 0.6, 0.3, 1]}
+    - {shape: box, size: [0.01, 0.28, 0.07], pose: [-0.115, 0, 0.045], color: [0.2, 0.6, 0.3, 1]}
+  inside: {size: [0.22, 0.28], floor: 0.01, rim: 0.08}
 
 bin:                  # Ball Tossing target, on the floor
   static: true
@@ -144,8 +144,8 @@ clothes:              # a light non-rigid piece: capsules joined by damped ball 
   chain:
     links: 4
     radius: 0.022
-    length: 0.07        # capsule cylinder length; links touch end to end along x
+    length: 0.04        # capsule cylinder length; links touch end to end along x
     mass: 0.03          # per link
     damping: 0.002      # N m s / rad at each ball joint
     color: [0.3, 0.7, 0.9, 1]
-  grasp: {any: [0, 0, 0.022]}
+  grasp: {any: [0, 0, 0]}       # a link's centre (chains are grasped by a link)

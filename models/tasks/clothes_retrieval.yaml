@@ -9,7 +9,7 @@ instructions:
 robot_start: {x: [-0.05, 0.05], y: [-0.05, 0.05], yaw: [-0.08, 0.08]}
 items:
   - {name: washer, object: washer, pose: {x: 1.00, y: 0.0, yaw: 0.0}}
-  - {name: clothes, object: clothes, inside_of: washer, pose: {x: [-0.02, 0.02], y: [-0.06, 0.06], yaw: 1.5708}}
+  - {name: clothes, object: clothes, inside_of: washer, pose: {x: [0.0, 0.04], y: [-0.06, 0.06], yaw: 0.0}}
   - {name: basket_stand, object: low_table, pose: {x: [0.25, 0.35], y: [-1.20, -1.10], yaw: -1.5708}}
   - {name: basket, object: basket_open, rests_on: basket_stand, pose: {x: 0.0, y: 0.0, yaw: 0.0}}
 target: {item: clothes, into: basket, squat: washer}

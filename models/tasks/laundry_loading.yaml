@@ -9,7 +9,8 @@ instructions:
 robot_start: {x: [-0.05, 0.05], y: [-0.05, 0.05], yaw: [-0.08, 0.08]}
 items:
   - {name: table, object: table, pose: {x: 0.95, y: 0.0, yaw: 0.0}}
-  - {name: clothes, object: clothes, rests_on: table, pose: {x: [-0.19, -0.15], y: [-0.22, -0.14], yaw: 1.5708}}
+  - {name: basket, object: basket_open, rests_on: table, pose: {x: -0.08, y: [-0.20, -0.16], yaw: 0.0}}
+  - {name: clothes, object: clothes, inside_of: basket, pose: {x: [-0.02, 0.02], y: [-0.03, 0.03], yaw: 0.0}}
   - {name: washer, object: washer, pose: {x: [0.55, 0.65], y: [-1.45, -1.35], yaw: -1.5708}}
 target: {item: clothes, into: washer, squat: washer}
 ood_items:                              # an unseen chair near the path

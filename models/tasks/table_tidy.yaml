@@ -10,6 +10,6 @@ robot_start: {x: [-0.05, 0.05], y: [-0.05, 0.05], yaw: [-0.08, 0.08]}
 items:
   - {name: table, object: table, pose: {x: 0.95, y: 0.0, yaw: 0.0}}
   - {name: tray, object: tray, rests_on: table, pose: {x: -0.05, y: [-0.03, 0.03], yaw: 0.0}}
-  - {name: cup, object: cup, rests_on: table, pose: {x: [-0.20, -0.16], y: [0.22, 0.28], yaw: 0.0}}
-  - {name: block, object: block, rests_on: table, pose: {x: [-0.20, -0.16], y: [-0.28, -0.22], yaw: [-0.2, 0.2]}}
+  - {name: cup, object: cup, rests_on: table, pose: {x: [-0.08, -0.02], y: [0.24, 0.29], yaw: 0.0}}
+  - {name: block, object: block, rests_on: table, pose: {x: [-0.08, -0.02], y: [-0.29, -0.24], yaw: [-0.2, 0.2]}}
 target: {items: [cup, block], into: tray}

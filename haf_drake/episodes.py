@@ -1,0 +1,182 @@
+"""Many rollouts: demonstration collection into a LeRobot v3 dataset, and policy evaluation.
+
+Rollouts are described by small picklable `RolloutConfig`s; the simulator is built inside the
+worker (`rollout_worker`), so the same code runs serially, in a process pool or on Ray.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .executor import is_error, run_map
+
+FPS = 20
+POLICY_KINDS = ("scripted",)
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    task: str
+    seed: int
+    ood: bool = False
+    policy: str = "scripted"
+    noise: float = 0.0
+    robot: str = "talos"
+    record: bool = False
+    duration: float | None = None
+    record_html: str | None = None
+
+
+def make_policy(name: str, seed: int, noise: float = 0.0):
+    """Policy by name: `scripted` (the privileged expert)."""
+    if name == "scripted":
+        from .experts import ScriptedExpert
+
+        return ScriptedExpert(noise=noise, seed=seed)
+    raise ValueError(f"unknown policy {name!r}; valid: {', '.join(POLICY_KINDS)}")
+
+
+def rollout_worker(cfg: RolloutConfig) -> dict:
+    """Run one episode from its config (inside a worker); the recording rides along if asked."""
+    from .rollout import run_task_episode
+
+    policy = make_policy(cfg.policy, cfg.seed, cfg.noise)
+    result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
+                              duration=cfg.duration, record_html=cfg.record_html)
+    out = dict(result.summary, policy=cfg.policy, noise=cfg.noise)
+    events = getattr(policy, "events", None)
+    if events is not None:
+        out["expert_events"] = [[t, what, details] for t, what, details in events]
+    if cfg.record:
+        out["recording"] = result.recording
+    return out
+
+
+def success(summary: dict) -> bool:
+    return summary.get("score", 0.0) >= 100.0 - 1e-6 and not summary.get("fell", False)
+
+
+# ---------------------------------------------------------------- collection
+
+def _writer(out: Path, task: str, robot: str):
+    from controllers.command import CommandLayout
+    from controllers.model import RobotModel
+
+    from .dataset import LeRobotWriter
+    from .observation import proprio_names
+    from .robots import load_robot_spec
+    from .rollout import object_pose_names
+    from .tasks import load_task, sample_instance
+    from .urdf_prep import prepare_urdf
+
+    spec = load_robot_spec(robot)
+    model = RobotModel(str(prepare_urdf(spec, variant="pinocchio")), spec)
+    layout = CommandLayout.for_robot(model)
+    inst = sample_instance(load_task(task), 0)
+    return LeRobotWriter(out, fps=FPS, robot=robot, task=task, state_names=proprio_names(model),
+                         action_names=list(layout.names), image_shape=(spec.camera.height, spec.camera.width, 3),
+                         extra_features={"observation.privileged.object_poses": object_pose_names(inst)})
+
+
+def _attempts_path(out: Path) -> Path:
+    return out / "meta" / "haf_attempts.jsonl"
+
+
+def _attempted(out: Path) -> dict[int, dict]:
+    path = _attempts_path(out)
+    if not path.exists():
+        return {}
+    done = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            row = json.loads(line)
+            done[int(row["seed"])] = row
+    return done
+
+
+def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", noise: float = 0.0,
+            keep_failed: bool = False, workers: int = 1, backend: str = "serial", ray_address: str | None = None,
+            max_attempts_factor: float = 2.0, first_seed: int = 0, duration: float | None = None,
+            progress: bool = True) -> dict:
+    """Collect `episodes` demonstrations of `task` into `out` (resumable; one seed per episode)."""
+    from .tasks import load_task
+
+    load_task(task)                                    # unknown task: the valid ones are listed
+    out = Path(out)
+    writer = _writer(out, task, robot)                 # refuses a folder of another task or robot
+    attempted = _attempted(out)
+    kept = set(writer.finished_seeds())
+    max_seed = first_seed + int(np.ceil(episodes * max_attempts_factor))
+    _attempts_path(out).parent.mkdir(parents=True, exist_ok=True)
+
+    def on_result(_i, r):
+        if is_error(r):
+            print(f"rollout failed: {r['error']}")
+            return
+        rec = r.pop("recording")
+        ok = success(r)
+        row = {k: r[k] for k in ("seed", "score", "milestones", "fell", "duration_s", "wall_time_s")}
+        if ok or keep_failed:
+            writer.add_episode(rec["frames"], rec["state"], rec["action"], r["instruction"], seed=r["seed"],
+                               score=r["score"], milestones=r["milestones"], success=ok, fell=r["fell"],
+                               ood=r["ood"], extras={"observation.privileged.object_poses": rec["object_poses"]},
+                               info={k: r[k] for k in ("milestone_times_s", "duration_s", "noise")})
+            kept.add(r["seed"])
+        row["kept"] = ok or keep_failed
+        with _attempts_path(out).open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        attempted[r["seed"]] = row
+
+    seed = first_seed
+    while len(kept) < episodes and seed < max_seed:
+        batch = []
+        while len(batch) < episodes - len(kept) and seed < max_seed:
+            if seed not in attempted:
+                batch.append(RolloutConfig(task, seed, noise=noise, robot=robot, record=True, duration=duration))
+            seed += 1
+        if not batch:
+            break
+        run_map(rollout_worker, batch, backend=backend, workers=workers, ray_address=ray_address,
+                progress=progress, desc=f"collect {task}", on_result=on_result)
+    rows = list(attempted.values())
+    return {"task": task, "out": str(out), "kept": len(kept), "requested": episodes, "attempted": len(rows),
+            "success_rate": float(np.mean([r["score"] >= 100 for r in rows])) if rows else None,
+            "wall_time_s": float(sum(r["wall_time_s"] for r in rows)) if rows else 0.0}
+
+
+# ---------------------------------------------------------------- evaluation
+
+def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = False, robot: str = "talos",
+             workers: int = 1, backend: str = "serial", ray_address: str | None = None, progress: bool = True,
+             on_result=None) -> dict:
+    """Score `policy` on each task and seed (the paper's normalized milestone score)."""
+    configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot) for t in tasks for s in seeds]
+    results = run_map(rollout_worker, configs, backend=backend, workers=workers, ray_address=ray_address,
+                      progress=progress, desc=f"eval {policy}", on_result=on_result)
+    rollouts = []
+    for cfg, r in zip(configs, results):
+        if is_error(r):
+            rollouts.append({**asdict(cfg), "error": r["error"], "score": 0.0, "fell": False})
+        else:
+            r.pop("expert_events", None)
+            rollouts.append(r)
+    table = {}
+    for t in tasks:
+        rs = [r for r in rollouts if r["task"] == t]
+        table[t] = {"score": float(np.mean([r["score"] for r in rs])),
+                    "success": int(sum(r["score"] >= 100 for r in rs)), "rollouts": len(rs),
+                    "falls": int(sum(bool(r.get("fell")) for r in rs)),
+                    "errors": int(sum("error" in r for r in rs)),
+                    "milestone_rates": [float(np.mean([bool(r.get("milestones", [0, 0, 0])[k]) for r in rs]))
+                                        for k in range(3)]}
+    average = float(np.mean([v["score"] for v in table.values()])) if table else 0.0
+    return {"policy": policy, "ood": ood, "seeds": seeds, "tasks": table, "average_score": average,
+            "rollouts": rollouts}
+
+
+def with_seed(cfg: RolloutConfig, seed: int) -> RolloutConfig:
+    return replace(cfg, seed=seed)

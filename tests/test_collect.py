@@ -1,0 +1,50 @@
+"""Demonstration collection: a real (short) rollout written as LeRobot v3, read back, resumed."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from haf_drake.dataset import DatasetMismatch, validate_dataset
+from haf_drake.episodes import collect
+from policies.demo_dataset import DemoDataset
+
+
+def test_collect_read_back_resume_and_refuse(tmp_path):
+    out = tmp_path / "toys"
+    first = collect("toy_storage", 1, out, keep_failed=True, duration=1.0, progress=False)
+    assert first["kept"] == 1 and first["attempted"] == 1
+    summary = validate_dataset(out)
+    assert summary["episodes"] == 1 and summary["fps"] == 20 and summary["frames"] == 20
+
+    ds = DemoDataset(out, horizon=100)
+    assert len(ds) == 20 and ds.fps == 20
+    item = ds[5]
+    assert item["image"].shape == (96, 128, 3) and item["image"].dtype == np.uint8
+    assert item["image"].std() > 5                                    # a rendered scene, not a blank
+    assert item["state"].shape == (ds.state_dim,) and ds.state_dim == 32 + 6
+    assert item["actions"].shape == (100, 25) and item["action_mask"].sum() == 15
+    assert item["instruction"] in ("put the toy in the storage box", "pick up the pink toy and drop it into the box on your right",
+                                   "tidy the toy away into the storage box")
+    ep = ds.episode_arrays(0)
+    poses = ep["observation.privileged.object_poses"]
+    assert poses.shape == (20, 7) and np.all(np.abs(poses[:, 2] - 0.5) < 0.02)  # the toy rests on the low table
+
+    # Resume: the finished seed is not rolled out again; one more is added.
+    second = collect("toy_storage", 2, out, keep_failed=True, duration=1.0, progress=False)
+    assert second["kept"] == 2 and second["attempted"] == 2
+    attempts = [json.loads(l) for l in (out / "meta" / "haf_attempts.jsonl").read_text().splitlines()]
+    assert [a["seed"] for a in attempts] == [0, 1]
+
+    # A folder of another task is refused, and nothing in it is touched.
+    with pytest.raises(DatasetMismatch, match="haf_task"):
+        collect("box_transfer", 1, out, keep_failed=True, duration=1.0, progress=False)
+    assert validate_dataset(out)["episodes"] == 2
+
+
+def test_failed_episodes_are_dropped_by_default(tmp_path):
+    out = tmp_path / "strict"
+    summary = collect("basket_transfer", 1, out, duration=0.5, progress=False, max_attempts_factor=1.0)
+    assert summary["kept"] == 0 and summary["attempted"] == 1
