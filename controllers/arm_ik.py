@@ -14,6 +14,8 @@ import pinocchio as pin
 
 from .model import RobotModel
 
+LIMIT_MARGIN = 0.08   # rad kept from each joint limit: the QP needs room to brake a joint there
+
 
 @dataclass
 class IkResult:
@@ -53,8 +55,8 @@ class ArmIK:
             frame = self.model.getFrameId(gripper.frame)
             idx_q = np.array([self.model.idx_qs[self.model.getJointId(n)] for n in names])
             idx_v = np.array([self.model.idx_vs[self.model.getJointId(n)] for n in names])
-            lo = self.model.lowerPositionLimit[idx_q] + 0.02
-            hi = self.model.upperPositionLimit[idx_q] - 0.02
+            lo = self.model.lowerPositionLimit[idx_q] + LIMIT_MARGIN
+            hi = self.model.upperPositionLimit[idx_q] - LIMIT_MARGIN
             self.arms[side] = (frame, np.array(gripper.grasp_point), idx_q, idx_v, lo, hi)
 
     def grasp_pose(self, q: np.ndarray, side: str) -> pin.SE3:

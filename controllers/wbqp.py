@@ -89,6 +89,9 @@ class QpResult:
     t_solve_us: float
 
 
+MAX_ITER_PRIM_RES = 0.05   # largest constraint violation accepted from an unconverged iterate
+
+
 class WholeBodyQP:
     """Set up once for a robot; `solve(q, v, refs)` gives torques every control tick."""
 
@@ -123,6 +126,7 @@ class WholeBodyQP:
                           warm_starting=True, adaptive_rho=True, check_termination=10, scaling=0)
         self.failures = 0
         self.relaxed_solves = 0       # ticks that needed the joint-limit rows relaxed
+        self.max_iter_solves = 0      # ticks that used a max-iteration iterate (tiny residual)
         self.last_tau = np.zeros(na)
         self._H = np.zeros((self.n, self.n))
         self._diag_a, self._diag_v = np.arange(6, nv), np.arange(nv)
@@ -347,6 +351,11 @@ class WholeBodyQP:
         status = res.info.status
         x = res.x
         ok = status in ("solved", "solved inaccurate") and x is not None and bool(np.all(np.isfinite(x)))
+        if not ok and status == "maximum iterations reached" and x is not None and res.info.prim_res < MAX_ITER_PRIM_RES:
+            # Slow ADMM convergence (a badly conditioned instant), not infeasibility: the iterate
+            # satisfies the constraints to within MAX_ITER_PRIM_RES; use it and count it.
+            ok = bool(np.all(np.isfinite(x)))
+            self.max_iter_solves += ok
         if ok:
             ddq, f = x[:nv], x[nv:]
             tau = M[6:] @ ddq + tau_bias - Jc_all[:, 6:].T @ f

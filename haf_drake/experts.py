@@ -21,6 +21,7 @@ from .tasks import TaskInstance
 REACH_FORWARD = 0.42        # m from the pelvis to a grasp point, along the heading
 HAND_LATERAL = 0.17         # m to the side for a one-hand grasp
 APPROACH = 0.08             # m of straight approach along the fingers before a grasp
+BLOCKED_LAG = 0.06          # m a hand may trail its path before the expert stops pushing
 LIFT = 0.10                 # m
 SIDES = ("left", "right")
 
@@ -61,6 +62,7 @@ class ScriptedExpert(TaskPolicy):
         self.events: list[tuple[float, str, dict]] = []   # (t, what, details): the script's timeline
         self._xy = None
         self.heading = 0.0                   # the heading the expert has commanded (see walk_to)
+        self.hold_down = np.pi / 4           # finger tilt of the last grasp, kept while holding
         self.ik_error = {s: 0.0 for s in SIDES}
         # IK restarts: the nominal arm and a forward-reaching one (elbow bent, hand ahead).
         mirror = {"left": 1.0, "right": -1.0}
@@ -210,22 +212,37 @@ class ScriptedExpert(TaskPolicy):
     def _hand(self, side: str) -> np.ndarray:
         return self.obs.scene.grasp_points[side]
 
-    def move_hands(self, goals: dict, *, speed: float = 0.15, settle: float = 0.6, down: float = np.pi / 4):
+    def move_hands(self, goals: dict, *, speed: float = 0.15, settle: float = 0.6, down: float | None = None):
         """Move each grasp point along a straight line to its goal (fingers along the heading,
-        tilted `down`), solving the arm IK every tick from the previous solution."""
+        tilted `down`, by default as in the last grasp), solving the arm IK every tick from the
+        previous solution."""
+        down = self.hold_down if down is None else down
         starts = {s: self._hand(s).copy() for s in goals}
         length = max(float(np.linalg.norm(np.asarray(g) - starts[s])) for s, g in goals.items())
         steps = max(2, int(np.ceil(length / speed / 0.05)))
         yaw = self.yaw
-        for k in range(1, steps + 1 + int(settle / 0.05)):
-            a = min(1.0, k / steps)
+        a, stalled = 0.0, 0
+        for _ in range(4 * steps + int(settle / 0.05)):
+            # A hand that lags its path by more than BLOCKED_LAG is caught on something: hold
+            # the path there (pushing on would shove the robot) and give up after a while.
+            lag = max(float(np.linalg.norm(self._hand(s) - ((1 - a) * starts[s] + a * np.asarray(g))))
+                      for s, g in goals.items())
+            if lag > BLOCKED_LAG and a > 0.0:
+                stalled += 1
+                if stalled > 20:
+                    break
+            else:
+                a = min(1.0, a + 1.0 / steps)
+                if a >= 1.0:
+                    stalled -= 1                       # settling at the goal
+                    if stalled < -int(settle / 0.05):
+                        break
             for side, goal in goals.items():
-                p = (1 - a) * starts[side] + a * np.asarray(goal)
-                self._ik_to(side, p, yaw, down)
+                self._ik_to(side, (1 - a) * starts[side] + a * np.asarray(goal), yaw, down)
             yield
         self.note("hands", error={s: round(float(np.linalg.norm(self._hand(s) - np.asarray(g))), 3)
                                   for s, g in goals.items()},
-                  ik_error={s: round(self.ik_error[s], 3) for s in goals})
+                  ik_error={s: round(self.ik_error[s], 3) for s in goals}, path=round(a, 2))
 
     def _ik_to(self, side: str, p_W: np.ndarray, yaw: float, down: float) -> None:
         """Arm joints for the grasp point at p_W, fingers along the heading tilted `down`, closing
@@ -263,12 +280,21 @@ class ScriptedExpert(TaskPolicy):
         x, y = np.asarray(p_W)[:2] - off
         return float(x), float(y), float(yaw)
 
-    def pick(self, item: str, sides, *, lift: float = LIFT, down: float = np.pi / 4):
+    def grasp_pitch(self, p_W: np.ndarray) -> float:
+        """How far the fingers tilt down for a grasp at p_W: 45 deg at table height, flatter for
+        high grasps (a handle at chest height), steeper for low ones."""
+        z_rel = float(p_W[2] - self.obs.q[2])
+        return float(np.clip(np.pi / 4 - 2.0 * (z_rel + 0.25), 0.35, 0.85))
+
+    def pick(self, item: str, sides, *, lift: float = LIFT, down: float | None = None):
         """Open, approach along the fingers, close, lift."""
         for s in sides:
             self.cmd[self.grip_idx[s]] = 1.0
-        d = _fingers_dir(self.yaw, down)
         targets = {s: self.grasp_world(item, s) for s in sides}
+        if down is None:
+            down = self.grasp_pitch(np.mean(list(targets.values()), axis=0))
+        self.hold_down = down
+        d = _fingers_dir(self.yaw, down)
         yield from self.move_hands({s: p - APPROACH * d + [0, 0, 0.03] for s, p in targets.items()}, speed=0.25, down=down)
         targets = {s: self.grasp_world(item, s) for s in sides}
         yield from self.move_hands(targets, speed=0.08, settle=0.4, down=down)
@@ -280,6 +306,7 @@ class ScriptedExpert(TaskPolicy):
     def pick_point(self, p_W: np.ndarray, side: str, *, lift: float = LIFT, down: float = np.pi / 4):
         """Pick whatever is at p_W (e.g. a link of a cloth) with one hand."""
         self.cmd[self.grip_idx[side]] = 1.0
+        self.hold_down = down
         d = _fingers_dir(self.yaw, down)
         yield from self.move_hands({side: p_W - APPROACH * d + [0, 0, 0.03]}, speed=0.25, down=down)
         yield from self.move_hands({side: p_W}, speed=0.08, settle=0.4, down=down)
@@ -291,7 +318,7 @@ class ScriptedExpert(TaskPolicy):
         for s in sides:
             self.cmd[self.grip_idx[s]] = 1.0
         yield from self.wait(0.8)
-        d = _fingers_dir(self.yaw)
+        d = _fingers_dir(self.yaw, self.hold_down)
         yield from self.move_hands({s: self._hand(s) - retreat * d + [0, 0, 0.05] for s in sides}, speed=0.15)
 
 
@@ -421,14 +448,20 @@ def _drum_point(inst: TaskInstance, washer: str, depth: float, height: float) ->
     return inst.poses[washer] @ np.array([inside["opening"] + depth, 0.0, inside["floor"] + height])
 
 
-def _washer_stance(ex: ScriptedExpert, inst: TaskInstance, washer: str, p_W: np.ndarray, free_sides=SIDES):
-    """Face the washer with `p_W` in reach of the right hand, squat and bend to the opening.
-    Free arms hang first: bending 40 kg of upper body with both arms out exceeds the waist's torque."""
+def _washer_stance(ex: ScriptedExpert, inst: TaskInstance, washer: str, p_W: np.ndarray, *, height: float):
+    """Face the washer with `p_W` in reach of the right hand, bring that hand in front of the
+    opening at `height` (from over the lid: the ready hands reach beyond the washer's front),
+    then squat and bend with the hand held there."""
     yield from ex.walk_to(*ex.stance_for(p_W, _approach_yaw(inst, washer), -HAND_LATERAL))
     ex.look_at(p_W)
-    for side in free_sides:
-        ex.cmd[ex.arm_idx[side]] = ex.layout.nominal[ex.arm_idx[side]]
-    yield from ex.posture(squat=-0.15, pitch=0.40, settle=2.5)
+    front = _in_front(ex, p_W, 0.30)
+    front[2] = height
+    above = front.copy()
+    above[2] = max(float(ex._hand("right")[2]), inst.models[washer].surface + 0.10)
+    yield from ex.move_hands({"right": above}, speed=0.1)
+    yield from ex.move_hands({"right": front}, speed=0.1)
+    ex.set(pelvis_height=-0.12, pitch=0.35)
+    yield from ex.move_hands({"right": front}, speed=0.1, settle=2.5)
 
 
 def _in_front(ex: ScriptedExpert, p_W: np.ndarray, distance: float) -> np.ndarray:
@@ -448,10 +481,9 @@ def laundry_loading(ex: ScriptedExpert, inst: TaskInstance):
     yield from ex.pick_point(p, "right", lift=0.20)
     back = ex.xy - 0.30 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
     yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
-    p_in = _drum_point(inst, washer, 0.22, 0.24)
-    yield from _washer_stance(ex, inst, washer, p_in, free_sides=("left",))
-    yield from ex.move_hands({"right": _in_front(ex, p_in, 0.32)}, speed=0.1, down=0.3)   # level with the opening
-    yield from ex.move_hands({"right": p_in}, speed=0.08, down=0.3)                      # then straight in
+    p_in = _drum_point(inst, washer, 0.20, 0.15)
+    yield from _washer_stance(ex, inst, washer, p_in, height=0.72)
+    yield from ex.move_hands({"right": p_in}, speed=0.08)                                 # in
     yield from ex.release(("right",), retreat=0.15)
     yield from ex.posture(squat=0.0, pitch=0.0, settle=1.5)
     yield from ex.arms_home(("right",))
@@ -464,10 +496,9 @@ def clothes_retrieval(ex: ScriptedExpert, inst: TaskInstance):
     # The link nearest the opening.
     grab = int(np.argmin([(X_WW.inverse() @ X.translation())[0] for X in links]))
     p = links[grab].translation()
-    yield from _washer_stance(ex, inst, washer, p)
+    yield from _washer_stance(ex, inst, washer, p, height=0.72)
     p = ex.obs.scene.objects[item][grab].translation() + [0, 0, 0.01]
-    yield from ex.move_hands({"right": _in_front(ex, p, 0.30) + [0, 0, 0.06]}, speed=0.1, down=0.3)
-    yield from ex.pick_point(p, "right", lift=0.05, down=0.3)
+    yield from ex.pick_point(p, "right", lift=0.05, down=ex.grasp_pitch(p))
     out = ex._hand("right") - 0.35 * np.r_[np.cos(ex.yaw), np.sin(ex.yaw), 0.0] + [0, 0, 0.05]
     yield from ex.move_hands({"right": out}, speed=0.08)
     yield from ex.posture(squat=0.0, pitch=0.1, settle=2.0)

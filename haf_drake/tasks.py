@@ -73,8 +73,13 @@ def load_task(name: str) -> TaskSpec:
     path = TASKS_DIR / f"{name}.yaml"
     if not path.exists():
         raise SpecError(f"unknown task {name!r}; valid: {', '.join(task_names())}")
-    data = yaml.safe_load(path.read_text())
     where = path.name
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise SpecError(f"{where}: not valid YAML ({err})") from err
+    if not isinstance(data, dict):
+        raise SpecError(f"{where}: expected a mapping of task fields")
     for key in ("name", "duration", "instructions", "items", "target"):
         if key not in data:
             raise SpecError(f"{where}: missing field `{key}`")

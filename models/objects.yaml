@@ -61,16 +61,16 @@ throw_line:           # a painted line on the floor (visual only)
   parts:
     - {shape: box, size: [0.03, 1.20, 0.002], pose: [0, 0, 0.001], color: [0.95, 0.9, 0.1, 1], collision: false}
 
-washer:               # a front-loading washing machine: the drum opening needs a squat
+washer:               # a front-loading washing machine: reaching into the drum needs a squat
   static: true
-  surface: 0.90
+  surface: 0.86
   parts:
-    - {shape: box, size: [0.55, 0.60, 0.40], pose: [0, 0, 0.20], color: [0.92, 0.92, 0.95, 1]}   # plinth
-    - {shape: box, size: [0.55, 0.60, 0.20], pose: [0, 0, 0.80], color: [0.92, 0.92, 0.95, 1]}   # top
-    - {shape: box, size: [0.55, 0.14, 0.30], pose: [0, 0.23, 0.55], color: [0.92, 0.92, 0.95, 1]}
-    - {shape: box, size: [0.55, 0.14, 0.30], pose: [0, -0.23, 0.55], color: [0.92, 0.92, 0.95, 1]}
-    - {shape: box, size: [0.02, 0.32, 0.30], pose: [0.265, 0, 0.55], color: [0.3, 0.3, 0.35, 1]}  # drum back
-  inside: {size: [0.50, 0.32], floor: 0.40, rim: 0.70, opening: -0.275}   # opening: front face x
+    - {shape: box, size: [0.55, 0.60, 0.55], pose: [0, 0, 0.275], color: [0.92, 0.92, 0.95, 1]}  # plinth
+    - {shape: box, size: [0.55, 0.60, 0.06], pose: [0, 0, 0.83], color: [0.92, 0.92, 0.95, 1]}   # lid
+    - {shape: box, size: [0.55, 0.14, 0.25], pose: [0, 0.23, 0.675], color: [0.92, 0.92, 0.95, 1]}
+    - {shape: box, size: [0.55, 0.14, 0.25], pose: [0, -0.23, 0.675], color: [0.92, 0.92, 0.95, 1]}
+    - {shape: box, size: [0.02, 0.32, 0.25], pose: [0.265, 0, 0.675], color: [0.3, 0.3, 0.35, 1]}  # drum back
+  inside: {size: [0.50, 0.32], floor: 0.55, rim: 0.80, opening: -0.275}   # opening: front face x
 
 basket_open:          # a laundry basket on a stand (Clothes Retrieval)
   static: true
@@ -134,11 +134,11 @@ block:
     - {shape: box, size: [0.045, 0.045, 0.08], pose: [0, 0, 0.04], color: [0.95, 0.75, 0.1, 1]}
   grasp: {any: [0, 0, 0.045]}
 
-ball:
+ball:                 # wide enough to seat between the gripper's two-finger side (5 cm apart)
   mass: 0.08
   parts:
-    - {shape: sphere, radius: 0.03, pose: [0, 0, 0.03], color: [0.9, 0.4, 0.1, 1]}
-  grasp: {any: [0, 0, 0.03]}
+    - {shape: sphere, radius: 0.036, pose: [0, 0, 0.036], color: [0.9, 0.4, 0.1, 1]}
+  grasp: {any: [0, 0, 0.036]}
 
 clothes:              # a light non-rigid piece: capsules joined by damped ball joints
   chain:

@@ -64,3 +64,28 @@ def test_malformed_robot_spec_names_the_field(tmp_path):
     path.write_text(yaml.safe_dump(data))
     with pytest.raises(SpecError, match="nominal_posture.head_1_joint"):
         load_spec_file(path)
+
+
+def test_cli_unknown_task_lists_valid(capsys):
+    from haf_drake.cli import main
+
+    assert main(["sim", "--task", "dishes"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown task 'dishes'" in err and "toy_storage" in err
+    assert main(["eval", "--tasks", "toy_storage,dishes", "--seeds", "1"]) == 2
+    assert "valid: ball_tossing" in capsys.readouterr().err
+
+
+def test_malformed_task_file_names_the_field(tmp_path, monkeypatch):
+    import haf_drake.tasks as tasks
+
+    (tmp_path / "broken.yaml").write_text("name: broken\nduration: 5\ninstructions: [x]\ntarget: {}\n")
+    monkeypatch.setattr(tasks, "TASKS_DIR", tmp_path)
+    tasks.load_task.cache_clear()
+    with pytest.raises(SpecError, match="missing field `items`"):
+        tasks.load_task("broken")
+    (tmp_path / "broken2.yaml").write_text(
+        "name: b\nduration: 5\ninstructions: [x]\ntarget: {}\nitems:\n  - {name: a, object: sofa}\n")
+    with pytest.raises(SpecError, match="unknown object 'sofa'; valid: .*table"):
+        tasks.load_task("broken2")
+    tasks.load_task.cache_clear()

@@ -1,0 +1,44 @@
+"""The scripted expert drives every task with the whole-body controller in the loop.
+
+Fast set: each task up to its first milestone (about 15 s simulated). Slow set: whole episodes.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from haf_drake.experts import ScriptedExpert
+from haf_drake.rollout import run_task_episode
+from haf_drake.tasks import task_names
+
+FIRST_MILESTONE_BY = {"box_transfer": 14.0, "basket_transfer": 16.0, "toy_storage": 16.0, "table_tidy": 17.0,
+                      "ball_tossing": 16.0, "laundry_loading": 18.0, "clothes_retrieval": 14.0}
+
+
+def test_every_task_has_a_budget():
+    assert sorted(FIRST_MILESTONE_BY) == task_names()
+
+
+@pytest.mark.parametrize("task", task_names())
+def test_expert_reaches_first_milestone(task):
+    result = run_task_episode(task, 0, ScriptedExpert(), duration=FIRST_MILESTONE_BY[task])
+    s = result.summary
+    assert not s["fell"], s
+    assert s["milestones"][0], s
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", task_names())
+def test_expert_completes_task(task):
+    s = run_task_episode(task, 1, ScriptedExpert()).summary
+    assert not s["fell"] and s["score"] == 100.0, s
+
+
+def test_dart_noise_labels_clean_commands():
+    expert = ScriptedExpert(noise=0.05, seed=3)
+    result = run_task_episode("toy_storage", 0, expert, duration=3.0, record=True)
+    rec = result.recording
+    assert rec["action"].shape[0] == rec["state"].shape[0] == 60
+    # The labels are the expert's clean commands: the arm channels hold still while it walks.
+    arm = result.bundle.layout.spec.group_slices()["manip"]
+    assert abs(rec["action"][-1, arm[0]:arm[1]] - rec["action"][-2, arm[0]:arm[1]]).max() < 1e-6
