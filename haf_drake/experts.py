@@ -21,6 +21,7 @@ from .tasks import TaskInstance
 REACH_FORWARD = 0.42        # m from the pelvis to a grasp point, along the heading
 HAND_LATERAL = 0.17         # m to the side for a one-hand grasp
 APPROACH = 0.08             # m of straight approach along the fingers before a grasp
+MIN_STEP_SPEED = 0.04       # m/s: slower commands fall under the gait's walking threshold
 BLOCKED_LAG = 0.06          # m a hand may trail its path before the expert stops pushing
 LIFT = 0.10                 # m
 SIDES = ("left", "right")
@@ -180,8 +181,10 @@ class ScriptedExpert(TaskPolicy):
             e_yaw = _wrap(yaw - self.heading)
             if np.linalg.norm(d) < tol and abs(e_yaw) < tol_yaw:
                 break
-            drive(float(np.clip(0.8 * ex, -0.1, 0.1)), float(np.clip(0.8 * ey, -0.08, 0.08)),
-                  float(np.clip(1.5 * e_yaw, -0.3, 0.3)))
+            v = np.clip(0.8 * np.array([ex, ey]), [-0.1, -0.08], [0.1, 0.08])
+            if np.linalg.norm(d) >= tol and np.linalg.norm(v) < MIN_STEP_SPEED:
+                v *= MIN_STEP_SPEED / max(float(np.linalg.norm(v)), 1e-6)   # below it the gait stands
+            drive(float(v[0]), float(v[1]), float(np.clip(1.5 * e_yaw, -0.3, 0.3)))
             yield
         self.set(walk=0.0, vx=0.0, vy=0.0, yaw_rate=0.0)
         yield from self.wait(1.6)                              # the stop steps and settling
@@ -426,18 +429,16 @@ def ball_tossing(ex: ScriptedExpert, inst: TaskInstance):
     stance = on_line - 0.15 * n + HAND_LATERAL * lat
     ex.look_at(X_WB.translation())
     yield from ex.walk_to(stance[0], stance[1], yaw)
-    # Toss: swing the hand forward and up, open the gripper on the way.
-    hand = ex._hand("right")
-    start = hand - 0.10 * np.r_[n, 0] + [0, 0, 0.0]
-    yield from ex.move_hands({"right": start}, speed=0.15, settle=0.3, down=0.3)
-    throw_to = start + 0.35 * np.r_[n, 0] + [0, 0, 0.12]
-    steps = 6
+    # Toss: an underhand lob, the hand swept 15 cm forward and up in 0.4 s, let go at the end.
+    hand = ex._hand("right").copy()
+    sweep = 0.15 * np.r_[n, 0.0] + [0.0, 0.0, 0.05]
     yaw_now = ex.yaw
-    for k in range(1, steps + 1):
-        ex._ik_to("right", start + (throw_to - start) * k / steps, yaw_now, 0.3)
-        if k == steps - 2:
+    for k in range(1, 9):
+        ex._ik_to("right", hand + sweep * k / 8, yaw_now, ex.hold_down)
+        if k == 7:
             ex.cmd[ex.grip_idx["right"]] = 1.0
         yield
+    ex.note("toss", hand=[round(float(v), 3) for v in ex._hand("right")])
     yield from ex.wait(2.0)
     yield from ex.arms_home(("right",))
 
