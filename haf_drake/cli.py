@@ -208,6 +208,33 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_dataset(args) -> int:
+    """Validate datasets and load them back through the torch reader."""
+    import numpy as np
+
+    from policies.demo_dataset import DemoDataset
+
+    from .dataset import validate_dataset
+
+    rows = []
+    for root in args.roots:
+        summary = validate_dataset(root)
+        ds = DemoDataset(root, horizon=args.horizon)
+        item = ds[len(ds) // 2]
+        stats = ds.stats
+        rows.append({**summary, "root": root, "samples": len(ds),
+                     "image": tuple(item["image"].shape), "state": tuple(item["state"].shape),
+                     "actions": tuple(item["actions"].shape),
+                     "mean_episode_s": round(summary["frames"] / max(summary["episodes"], 1) / ds.fps, 1),
+                     "state_mean_abs": float(np.abs(np.asarray(stats["observation.state"]["mean"])).mean()),
+                     "action_std_mean": float(np.asarray(stats["action"]["std"]).mean()),
+                     "success": int(sum(bool(e.get("success")) for e in ds.episodes))})
+    print_rows(rows, ["root", "haf_task", "episodes", "frames", "fps", "mean_episode_s", "image", "state",
+                      "actions", "codec", "success"], title="datasets (validated, read back)")
+    write_json(args.json, {"datasets": rows})
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="haf-drake", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
@@ -240,6 +267,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="write the collection summary to PATH")
     add_executor_args(p)
     p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser("dataset", help="validate LeRobot v3 datasets and read them back",
+                       description="Check every referenced file and count, decode through the torch reader, "
+                                   "print shapes, fps and statistics.")
+    p.add_argument("roots", nargs="+", help="dataset folders")
+    p.add_argument("--horizon", type=int, default=100, help="action chunk length H; default: 100")
+    p.add_argument("--json", metavar="PATH", help="write the summaries to PATH")
+    p.set_defaults(func=cmd_dataset)
 
     p = sub.add_parser("eval", help="normalized milestone scores of a policy over tasks and seeds",
                        description="Roll out a policy on each task and seed and print the per-task normalized "

@@ -15,7 +15,7 @@ import numpy as np
 from .executor import is_error, run_map
 
 FPS = 20
-POLICY_KINDS = ("scripted",)
+POLICY_KINDS = ("scripted", "haf:RUN", "flow:RUN", "act:RUN")
 
 
 @dataclass(frozen=True)
@@ -31,12 +31,20 @@ class RolloutConfig:
     record_html: str | None = None
 
 
-def make_policy(name: str, seed: int, noise: float = 0.0):
-    """Policy by name: `scripted` (the privileged expert)."""
+def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none"):
+    """Policy by name: `scripted` (the privileged expert) or `KIND:RUN` (a trained checkpoint
+    folder; the kind is checked against the checkpoint's model)."""
     if name == "scripted":
         from .experts import ScriptedExpert
 
         return ScriptedExpert(noise=noise, seed=seed)
+    kind, sep, run = name.partition(":")
+    if sep and kind in ("haf", "flow", "act") and run:
+        if not Path(run).exists():
+            raise FileNotFoundError(f"policy {name!r}: no run folder or checkpoint at {run}")
+        from .vla_policy import ChunkedVLAPolicy
+
+        return ChunkedVLAPolicy(run, kind=kind, latency=latency, seed=seed)
     raise ValueError(f"unknown policy {name!r}; valid: {', '.join(POLICY_KINDS)}")
 
 

@@ -43,6 +43,12 @@ def test_collect_read_back_resume_and_refuse(tmp_path):
         collect("box_transfer", 1, out, keep_failed=True, duration=1.0, progress=False)
     assert validate_dataset(out)["episodes"] == 2
 
+    from haf_drake.cli import main
+
+    assert main(["dataset", str(out), "--json", str(tmp_path / "ds.json")]) == 0
+    summary = json.loads((tmp_path / "ds.json").read_text())["datasets"][0]
+    assert summary["episodes"] == 2 and summary["actions"] == [100, 25] and summary["fps"] == 20
+
 
 def test_failed_episodes_are_dropped_by_default(tmp_path):
     out = tmp_path / "strict"

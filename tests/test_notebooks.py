@@ -1,6 +1,5 @@
 """Every notebook runs top to bottom (short variants, HAF_NOTEBOOK_SHORT=1)."""
 
-import os
 from pathlib import Path
 
 import nbformat

@@ -5,7 +5,6 @@ import json
 import re
 
 import numpy as np
-import pytest
 
 from haf_drake.cli import main
 from haf_drake.scenario import Push, Scenario

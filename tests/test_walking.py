@@ -3,9 +3,8 @@
 import logging
 
 import numpy as np
-import pytest
 
-from controllers.footsteps import Footstep, FootstepPlanner, StepLimits
+from controllers.footsteps import Footstep, FootstepPlanner
 from controllers.lipm_mpc import LipmMpc, SupportSample
 from controllers.support import hull_halfplanes, inside, rectangle_halfplanes
 from haf_drake.scenario import Scenario, Segment

@@ -1,0 +1,78 @@
+"""A trained VLA checkpoint driving a task rollout: receding-horizon chunks, measured latency.
+
+Every `execute` commands (40, as the paper) the policy renders the head camera, builds the
+observation (image, `observation.state`, instruction), samples a chunk of H commands and
+queues its first `execute`. With `latency="measured"` (or a number of seconds) a new chunk
+takes effect only after that delay, as on a real robot: meanwhile the previous chunk keeps
+playing, and the first commands of the new chunk, whose time has passed, are skipped.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from .rollout import Observation, TaskPolicy
+
+COMMAND_PERIOD = 0.05
+
+
+class ChunkedVLAPolicy(TaskPolicy):
+    uses_camera = True
+
+    def __init__(self, run: str, *, kind: str | None = None, execute: int = 40, latency: str | float = "none",
+                 seed: int = 0, num_steps: int | None = None):
+        if execute < 1:
+            raise ValueError(f"execute must be at least 1 command, got {execute}")
+        if not (latency in ("none", "measured") or isinstance(latency, (int, float))):
+            raise ValueError(f"latency {latency!r}: expected none, measured or seconds")
+        self.run, self.kind, self.execute, self.latency = run, kind, execute, latency
+        self.seed, self.num_steps = seed, num_steps
+        self.policy = None
+        self.latencies_s: list[float] = []
+
+    def reset(self, inst, layout, robot) -> None:
+        from policies.layout import ActionLayout
+        from policies.runtime import LoadedPolicy
+
+        from .observation import proprio_names
+
+        if self.policy is None:
+            self.policy = LoadedPolicy(self.run, expect_layout=ActionLayout(robot.spec.group_slices()),
+                                       expect_robot=robot.spec.name, expect_state_dim=len(proprio_names(robot)),
+                                       num_steps=self.num_steps, seed=self.seed)
+        if self.kind and self.policy.kind.split("-")[0] != self.kind:
+            raise ValueError(f"{self.run} holds a {self.policy.kind!r} model, not {self.kind!r}")
+        if self.policy.horizon < self.execute:
+            raise ValueError(f"{self.run}: horizon {self.policy.horizon} is shorter than the {self.execute} "
+                             "commands executed per chunk")
+        self.layout = layout
+        self.chunk: np.ndarray | None = None      # the chunk being played, and where in it
+        self.index = 0
+        self.pending: tuple[int, np.ndarray, int] | None = None   # (switch tick, chunk, start index)
+        self.hold = layout.nominal.copy()
+
+    def wants_image(self, tick: int) -> bool:
+        return tick % self.execute == 0
+
+    def _delay_ticks(self, measured_s: float) -> int:
+        if self.latency == "none":
+            return 0
+        seconds = measured_s if self.latency == "measured" else float(self.latency)
+        return int(math.ceil(seconds / COMMAND_PERIOD - 1e-9))
+
+    def act(self, obs: Observation) -> np.ndarray:
+        if obs.tick % self.execute == 0 and obs.image is not None:
+            chunk = self.policy.predict_chunk(obs.image, obs.state, obs.instruction)
+            self.latencies_s.append(self.policy.last_latency_s)
+            delay = self._delay_ticks(self.policy.last_latency_s)
+            self.pending = (obs.tick + delay, chunk, delay)
+        if self.pending is not None and obs.tick >= self.pending[0]:
+            switch, chunk, start = self.pending
+            self.chunk, self.index, self.pending = chunk, start + obs.tick - switch, None
+        if self.chunk is not None and self.index < len(self.chunk):
+            self.hold = np.asarray(self.chunk[self.index], float)   # past the chunk's end: hold its last
+            self.index += 1
+        return self.hold.copy()

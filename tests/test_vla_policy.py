@@ -1,0 +1,87 @@
+"""A VLA checkpoint in the task loop: receding-horizon chunks and the latency model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from haf_drake.episodes import make_policy
+from haf_drake.vla_policy import ChunkedVLAPolicy
+
+
+class FakeLoaded:
+    """Chunks whose rows are (call number, step index), with a set latency."""
+
+    kind, horizon = "haf", 100
+
+    def __init__(self, latency_s: float):
+        self.calls, self.last_latency_s, self.latency_s = 0, float("nan"), latency_s
+
+    def predict_chunk(self, image, state, instruction):
+        self.calls += 1
+        self.last_latency_s = self.latency_s
+        return np.stack([np.full(2, 1000 * self.calls + k, float) for k in range(self.horizon)])
+
+
+def _played(latency, measured_s, ticks=100):
+    from types import SimpleNamespace
+
+    policy = ChunkedVLAPolicy("unused", latency=latency)
+    policy.policy = FakeLoaded(measured_s)
+    policy.layout = SimpleNamespace(nominal=np.zeros(2))
+    policy.chunk, policy.index, policy.pending, policy.hold = None, 0, None, np.zeros(2)
+    out = []
+    for tick in range(ticks):
+        obs = SimpleNamespace(tick=tick, image=np.zeros((4, 4, 3), np.uint8) if policy.wants_image(tick) else None,
+                              state=np.zeros(3), instruction="x")
+        out.append(policy.act(obs)[0])
+    return np.array(out)
+
+
+def test_receding_horizon_without_latency():
+    played = _played("none", 0.3)
+    assert list(played[:3]) == [1000, 1001, 1002]
+    assert played[39] == 1039 and played[40] == 2000 and played[80] == 3000   # first 40 of each chunk
+
+
+def test_latency_keeps_the_old_chunk_then_skips_the_stale_start():
+    played = _played("measured", 0.12)          # 0.12 s = 3 ticks
+    assert list(played[:4]) == [0, 0, 0, 1003]  # nothing to play before the first chunk lands
+    assert list(played[40:44]) == [1040, 1041, 1042, 2003]
+    assert list(_played(0.05, 99.0)[40:42]) == [1040, 2001]   # a configured latency overrides the measurement
+
+
+def test_bad_policy_names():
+    with pytest.raises(ValueError, match="valid: scripted, haf:RUN"):
+        make_policy("pi0", 0)
+    with pytest.raises(FileNotFoundError, match="no run folder"):
+        make_policy("haf:/nonexistent/run", 0)
+    with pytest.raises(ValueError, match="latency"):
+        ChunkedVLAPolicy("x", latency="sometimes")
+
+
+def test_tiny_checkpoint_drives_the_task_loop(tmp_path):
+    """An untrained tiny flow VLA in the closed loop: the camera is rendered, chunks are sampled
+    on schedule and every command reaching the controller is finite."""
+    from haf_drake.robots import load_robot_spec
+    from haf_drake.rollout import run_task_episode
+    from policies import checkpoint as ckpt
+    from policies.factory import build_policy
+    from policies.layout import ActionLayout
+    from policies.normalize import compute_stats
+    from policies.synthetic import SyntheticChunkDataset
+
+    spec = load_robot_spec("talos")
+    layout = ActionLayout(spec.group_slices())
+    torch.manual_seed(0)
+    model = build_policy("flow", layout, 38, "tiny", horizon=100)
+    stats = compute_stats(SyntheticChunkDataset(layout, 38, horizon=100, size=8))
+    ckpt.save_checkpoint(tmp_path / "run" / "checkpoints" / "step_00000001", model, stats, "talos", step=1)
+    policy = make_policy(f"flow:{tmp_path / 'run'}", 0)
+    result = run_task_episode("toy_storage", 0, policy, duration=2.2, record=True)
+    assert len(policy.latencies_s) == 2                      # ticks 0 and 40
+    assert np.all(np.isfinite(result.recording["action"]))
+    assert result.recording["frames"].std() > 5
+    with pytest.raises(ValueError, match="holds a 'flow' model, not 'haf'"):
+        run_task_episode("toy_storage", 0, make_policy(f"haf:{tmp_path / 'run'}", 0), duration=0.1)
