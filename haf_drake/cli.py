@@ -235,6 +235,42 @@ def cmd_dataset(args) -> int:
     return 0
 
 
+TRAIN_KINDS = ("flow", "haf", "haf-alljoint", "haf-armfirst", "act")
+
+
+def cmd_train(args) -> int:
+    """Train a policy on demonstration datasets (checkpoints, resume, TensorBoard in --out)."""
+    from policies import checkpoint as ckpt
+    from policies.demo_dataset import DemoDataset
+    from policies.factory import build_policy, haf_from_flow
+    from policies.layout import ActionLayout
+    from policies.train import TrainConfig, train
+
+    from .robots import load_robot_spec
+
+    spec = load_robot_spec(args.robot)
+    layout = ActionLayout(spec.group_slices())
+    ds = DemoDataset(args.data, horizon=args.horizon)
+    if ds.action_dim != len(spec.channels):
+        raise ValueError(f"the datasets hold {ds.action_dim}-dimensional actions, robot {spec.name!r} has "
+                         f"{len(spec.channels)} command channels")
+    if args.init:
+        base = ckpt.load(args.init, expect_layout=layout, expect_robot=spec.name, expect_state_dim=ds.state_dim).model
+        model = haf_from_flow(base, args.policy) if args.policy.startswith("haf") else base
+    else:
+        model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon)
+    cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
+                      warmup_steps=min(100, max(1, args.steps // 10)),
+                      val_every=max(1, min(200, args.steps // 5)), checkpoint_every=max(1, min(500, args.steps // 2)))
+    summary = train(model, ds, cfg, args.out, resume=not args.restart, normalizer=ds.compute_normalizer())
+    summary = {k: v for k, v in summary.items() if k not in ("history", "normalizer")}
+    summary["checkpoint"] = str(summary.get("checkpoint"))
+    print_table({"policy": args.policy, "episodes": len(ds.episodes), "samples": len(ds), **summary},
+                title=f"train {args.policy} -> {args.out}")
+    write_json(args.json, summary)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="haf-drake", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
@@ -267,6 +303,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="write the collection summary to PATH")
     add_executor_args(p)
     p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser("train", help="train a VLA (flow, HAF variants) or ACT on demonstration datasets",
+                       description="AdamW with warmup + cosine, gradient clipping, EMA, held-out validation, "
+                                   "normalization statistics saved in the checkpoint, resume, TensorBoard "
+                                   "logs under --out. HAF variants can start from a trained flow checkpoint "
+                                   "(--init), with their new parameters set to reproduce it.")
+    p.add_argument("--policy", required=True, choices=TRAIN_KINDS, help="model kind")
+    p.add_argument("--data", nargs="+", required=True, help="LeRobot v3 dataset folders (from `collect`)")
+    p.add_argument("--out", required=True, help="run folder (resumed if it holds checkpoints)")
+    p.add_argument("--init", help="HAF variants: a single-stage flow run or checkpoint to start from")
+    p.add_argument("--config", default="tiny", help="model preset: tiny | small | base | default; default: tiny")
+    p.add_argument("--steps", type=int, default=1000, help="optimizer steps; default: 1000")
+    p.add_argument("--batch-size", type=int, default=32, help="default: 32")
+    p.add_argument("--lr", type=float, default=3e-4, help="peak learning rate; default: 3e-4")
+    p.add_argument("--horizon", type=int, default=100, help="action chunk H; default: 100 (the paper)")
+    p.add_argument("--seed", type=int, default=0, help="default: 0")
+    p.add_argument("--restart", action="store_true", help="ignore checkpoints already in --out")
+    p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
+    p.add_argument("--json", metavar="PATH", help="write the training summary to PATH")
+    p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("dataset", help="validate LeRobot v3 datasets and read them back",
                        description="Check every referenced file and count, decode through the torch reader, "

@@ -49,6 +49,15 @@ def test_collect_read_back_resume_and_refuse(tmp_path):
     summary = json.loads((tmp_path / "ds.json").read_text())["datasets"][0]
     assert summary["episodes"] == 2 and summary["actions"] == [100, 25] and summary["fps"] == 20
 
+    # Training reads the same folders; a checkpoint comes out, and resumes.
+    run = tmp_path / "run"
+    args = ["train", "--policy", "flow", "--data", str(out), "--out", str(run), "--steps", "3",
+            "--batch-size", "4", "--json", str(tmp_path / "train.json")]
+    assert main(args) == 0
+    assert json.loads((tmp_path / "train.json").read_text())["step"] == 3
+    assert any(run.rglob("*.safetensors"))
+    assert main(args[:-4] + ["--steps", "4", "--batch-size", "4"]) == 0    # resumes from step 3
+
 
 def test_failed_episodes_are_dropped_by_default(tmp_path):
     out = tmp_path / "strict"
