@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed-stamp
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,lang,rl]'
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,lang,rl,scale]'
 	touch $(STAMP)
 
 demo: $(STAMP)
