@@ -41,6 +41,7 @@ class Gripper:
     fingers: tuple[str, ...] = ()
     frame: str = ""                                  # the gripper's base frame
     grasp_point: tuple[float, float, float] = (0.0, 0.0, 0.0)  # between the closed fingers, in `frame`
+    effort: float | None = None                      # N m, replaces the URDF's effort limit of `joint`
 
     def joint_target(self, opening: float) -> float:
         """Joint angle for an opening in [0, 1] (0 closed, 1 open)."""
@@ -165,6 +166,8 @@ def parse_spec(data: dict, source: str = "<spec>") -> RobotSpec:
                                     closed=_number(_require(g, "closed", f"{source}: grippers.{side}"), f"{source}: grippers.{side}.closed"),
                                     fingers=tuple(g.get("fingers", ())),
                                     frame=str(g.get("frame", "")),
+                                    effort=(_number(g["effort"], f"{source}: grippers.{side}.effort")
+                                            if "effort" in g else None),
                                     grasp_point=tuple(_number(v, f"{source}: grippers.{side}.grasp_point")
                                                       for v in g.get("grasp_point", (0.0, 0.0, 0.0))))
                       for side, g in grippers.items()},

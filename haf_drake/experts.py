@@ -21,6 +21,7 @@ from .tasks import TaskInstance
 REACH_FORWARD = 0.42        # m from the pelvis to a grasp point, along the heading
 HAND_LATERAL = 0.17         # m to the side for a one-hand grasp
 APPROACH = 0.08             # m of straight approach along the fingers before a grasp
+FACE_GOAL_WITHIN = 1.75     # rad: a goal further round than this is reached without turning to it
 MIN_STEP_SPEED = 0.04       # m/s: slower commands fall under the gait's walking threshold
 BLOCKED_LAG = 0.06          # m a hand may trail its path before the expert stops pushing
 LIFT = 0.10                 # m
@@ -163,8 +164,8 @@ class ScriptedExpert(TaskPolicy):
             return d, c * d[0] + s * d[1], -s * d[0] + c * d[1]
 
         d, _, _ = errors()
-        if np.linalg.norm(d) > 0.3:
-            bearing = float(np.arctan2(d[1], d[0]))
+        bearing = float(np.arctan2(d[1], d[0]))
+        if np.linalg.norm(d) > 0.3 and abs(_wrap(bearing - self.heading)) < FACE_GOAL_WITHIN:
             while self.obs.t < t_end and abs(_wrap(bearing - self.heading)) > 0.02:   # turn towards it
                 drive(0.0, 0.0, float(np.clip(1.5 * _wrap(bearing - self.heading), -0.3, 0.3)))
                 yield
@@ -287,7 +288,7 @@ class ScriptedExpert(TaskPolicy):
         """How far the fingers tilt down for a grasp at p_W: 45 deg at table height, flatter for
         high grasps (a handle at chest height), steeper for low ones."""
         z_rel = float(p_W[2] - self.obs.q[2])
-        return float(np.clip(np.pi / 4 - 2.0 * (z_rel + 0.25), 0.35, 0.85))
+        return float(np.clip(np.pi / 4 - 1.0 * (z_rel + 0.25), 0.5, 0.85))
 
     def pick(self, item: str, sides, *, lift: float = LIFT, down: float | None = None):
         """Open, approach along the fingers, close, lift."""
@@ -298,7 +299,7 @@ class ScriptedExpert(TaskPolicy):
             down = self.grasp_pitch(np.mean(list(targets.values()), axis=0))
         self.hold_down = down
         d = _fingers_dir(self.yaw, down)
-        yield from self.move_hands({s: p - APPROACH * d + [0, 0, 0.03] for s, p in targets.items()}, speed=0.25, down=down)
+        yield from self.move_hands({s: p - APPROACH * d for s, p in targets.items()}, speed=0.25, down=down)
         targets = {s: self.grasp_world(item, s) for s in sides}
         yield from self.move_hands(targets, speed=0.08, settle=0.4, down=down)
         for s in sides:

@@ -21,7 +21,7 @@ from controllers.robot_spec import RobotSpec
 
 from .paths import cache_dir, example_robot_data_dir
 
-PREP_VERSION = "5"  # bump when the preparation changes, to refresh caches
+PREP_VERSION = "6"  # bump when the preparation changes, to refresh caches
 CONTACT_STIFFNESS = 2.0e5      # N/m per corner sphere
 CONTACT_DISSIPATION = 0.01     # s, SAP relaxation-like Hunt-Crossley dissipation
 FOOT_FRICTION = 1.0
@@ -141,7 +141,11 @@ def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True, variant: str =
                 path = _mesh_to_obj(path, mesh_dir, robots_dir)
             mesh.set("filename", str(path))
 
+    efforts = {g.joint: g.effort for g in spec.grippers.values() if g.effort is not None}
     for joint in root.findall("joint"):
+        limit = joint.find("limit")
+        if joint.get("name") in efforts and limit is not None:
+            limit.set("effort", str(efforts[joint.get("name")]))
         dynamics = joint.find("dynamics")
         if dynamics is not None and "friction" in dynamics.attrib:
             del dynamics.attrib["friction"]  # Drake models no joint friction; keep both models alike

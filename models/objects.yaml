@@ -95,10 +95,10 @@ handle_box:           # a box carried with two hands by its side handles
   mass: 0.8
   parts:
     - {shape: box, size: [0.22, 0.26, 0.14], pose: [0, 0, 0.07], color: [0.75, 0.55, 0.3, 1]}
-    - {shape: box, size: [0.12, 0.025, 0.025], pose: [0, 0.165, 0.17], color: [0.2, 0.2, 0.2, 1]}   # left handle bar
+    - {shape: box, size: [0.12, 0.025, 0.045], pose: [0, 0.165, 0.17], color: [0.2, 0.2, 0.2, 1]}   # left handle (a strap: forgiving in height)
     - {shape: box, size: [0.02, 0.04, 0.04], pose: [0.05, 0.145, 0.145], color: [0.2, 0.2, 0.2, 1]}
     - {shape: box, size: [0.02, 0.04, 0.04], pose: [-0.05, 0.145, 0.145], color: [0.2, 0.2, 0.2, 1]}
-    - {shape: box, size: [0.12, 0.025, 0.025], pose: [0, -0.165, 0.17], color: [0.2, 0.2, 0.2, 1]}  # right handle bar
+    - {shape: box, size: [0.12, 0.025, 0.045], pose: [0, -0.165, 0.17], color: [0.2, 0.2, 0.2, 1]}  # right handle
     - {shape: box, size: [0.02, 0.04, 0.04], pose: [0.05, -0.145, 0.145], color: [0.2, 0.2, 0.2, 1]}
     - {shape: box, size: [0.02, 0.04, 0.04], pose: [-0.05, -0.145, 0.145], color: [0.2, 0.2, 0.2, 1]}
   grasp: {left: [0, 0.165, 0.17], right: [0, -0.165, 0.17]}
@@ -113,7 +113,7 @@ basket:               # an open basket with a handle bar running front to back
     - {shape: box, size: [0.01, 0.18, 0.10], pose: [-0.125, 0, 0.05], color: [0.8, 0.7, 0.45, 1]}
     - {shape: box, size: [0.02, 0.025, 0.12], pose: [0.09, 0, 0.16], color: [0.35, 0.25, 0.15, 1]}   # handle posts
     - {shape: box, size: [0.02, 0.025, 0.12], pose: [-0.09, 0, 0.16], color: [0.35, 0.25, 0.15, 1]}
-    - {shape: box, size: [0.20, 0.025, 0.025], pose: [0, 0, 0.23], color: [0.35, 0.25, 0.15, 1]}    # handle bar
+    - {shape: box, size: [0.20, 0.025, 0.05], pose: [0, 0, 0.23], color: [0.35, 0.25, 0.15, 1]}     # handle (a strap)
   grasp: {right: [0, 0, 0.23]}
 
 toy:                  # a small plush-like block

@@ -20,11 +20,11 @@ foot_contact_radius: 0.005                       # corner spheres in the simulat
 hands:
   left: wrist_left_ft_tool_link
   right: wrist_right_ft_tool_link
-grippers:
+grippers:                                         # effort: the URDF's 1 N m cannot hold a swinging 0.5 kg basket
   left: {joint: gripper_left_joint, open: 0.0, closed: -1.0, fingers: [gripper_left_fingertip_1_link, gripper_left_fingertip_2_link, gripper_left_fingertip_3_link],
-          frame: gripper_left_base_link, grasp_point: [0.0, 0.0, -0.13]}
+          frame: gripper_left_base_link, grasp_point: [0.0, 0.0, -0.13], effort: 3.0}
   right: {joint: gripper_right_joint, open: 0.0, closed: -1.0, fingers: [gripper_right_fingertip_1_link, gripper_right_fingertip_2_link, gripper_right_fingertip_3_link],
-          frame: gripper_right_base_link, grasp_point: [0.0, 0.0, -0.13]}
+          frame: gripper_right_base_link, grasp_point: [0.0, 0.0, -0.13], effort: 3.0}
 friction: 0.4                                     # used by the controller's pyramids
 max_normal_force: 1500.0
 min_normal_force: 5.0
