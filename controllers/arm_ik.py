@@ -27,13 +27,6 @@ class IkResult:
 
 # The fingers point along -z of the gripper frame and close along its y axis.
 
-def top_grasp_rotation(yaw: float) -> np.ndarray:
-    """R_WG for fingers pointing straight down, the gripper's x axis at `yaw`."""
-    x = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-    z = np.array([0.0, 0.0, 1.0])
-    return np.column_stack([x, np.cross(z, x), z])
-
-
 def front_grasp_rotation(yaw: float, pitch_down: float = 0.0) -> np.ndarray:
     """R_WG for fingers pointing forward along `yaw` (tilted down by pitch), closing sideways."""
     point = np.array([np.cos(yaw) * np.cos(pitch_down), np.sin(yaw) * np.cos(pitch_down), -np.sin(pitch_down)])
@@ -58,6 +51,10 @@ class ArmIK:
             lo = self.model.lowerPositionLimit[idx_q] + LIMIT_MARGIN
             hi = self.model.upperPositionLimit[idx_q] - LIMIT_MARGIN
             self.arms[side] = (frame, np.array(gripper.grasp_point), idx_q, idx_v, lo, hi)
+
+    def q_index(self, side: str) -> np.ndarray:
+        """Where the arm's joints sit in the Pinocchio configuration."""
+        return self.arms[side][2]
 
     def grasp_pose(self, q: np.ndarray, side: str) -> pin.SE3:
         """World pose of the grasp point (with the gripper frame's orientation) at q."""

@@ -7,7 +7,7 @@ worker (`rollout_worker`), so the same code runs serially, in a process pool or 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -72,17 +72,15 @@ def success(summary: dict) -> bool:
 
 def _writer(out: Path, task: str, robot: str):
     from controllers.command import CommandLayout
-    from controllers.model import RobotModel
 
     from .dataset import LeRobotWriter
     from .observation import proprio_names
-    from .robots import load_robot_spec
+    from .robots import controller_model, load_robot_spec
     from .rollout import object_pose_names
     from .tasks import load_task, sample_instance
-    from .urdf_prep import prepare_urdf
 
     spec = load_robot_spec(robot)
-    model = RobotModel(str(prepare_urdf(spec, variant="pinocchio")), spec)
+    model = controller_model(spec)
     layout = CommandLayout.for_robot(model)
     inst = sample_instance(load_task(task), 0)
     return LeRobotWriter(out, fps=FPS, robot=robot, task=task, state_names=proprio_names(model),
@@ -185,6 +183,3 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
     return {"policy": policy, "ood": ood, "seeds": seeds, "tasks": table, "average_score": average,
             "rollouts": rollouts}
 
-
-def with_seed(cfg: RolloutConfig, seed: int) -> RolloutConfig:
-    return replace(cfg, seed=seed)

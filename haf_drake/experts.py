@@ -56,7 +56,6 @@ class ScriptedExpert(TaskPolicy):
                                      if c.joint and c.joint.startswith(f"arm_{s}_")]) for s in SIDES}
         self.grip_idx = {s: layout.index(c.name) for c in spec.channels if c.gripper for s in [c.gripper]}
         self.cmd = layout.nominal.copy()
-        self.clean = self.cmd
         self.obs: Observation | None = None
         self.rng = np.random.default_rng(self.seed + 7919)
         self.perturb = np.zeros(layout.dim)
@@ -256,9 +255,7 @@ class ScriptedExpert(TaskPolicy):
             R_W = R_W @ np.diag([-1.0, -1.0, 1.0])
         q = self.obs.q.copy()
         idx = self.arm_idx[side]
-        arm_q = np.array([self.robot.joint_index[c.joint] for c in self.robot.spec.channels
-                          if c.joint and c.joint.startswith(f"arm_{side}_")]) + 7
-        q[arm_q] = self.cmd[idx]                               # continue from the commanded arm
+        q[self.ik.q_index(side)] = self.cmd[idx]              # continue from the commanded arm
         res = self.ik.solve(q, side, p_W, R_W, orientation_weight=0.3, iterations=25)
         if res.position_error > 0.02:       # stuck near a limit: try again from the ready postures
             res2 = self.ik.solve(q, side, p_W, R_W, orientation_weight=0.3, iterations=60, seeds=self.ready[side])

@@ -18,6 +18,7 @@ from controllers.model import RobotModel
 from controllers.robot_spec import RobotSpec
 
 from .joint_map import StateMap
+from .robots import controller_model
 from .urdf_prep import prepare_urdf
 
 
@@ -66,7 +67,7 @@ def add_robot_plant(builder: DiagramBuilder, spec: RobotSpec, config: PlantConfi
     urdf = str(prepare_urdf(spec))
     (instance,) = Parser(plant, scene_graph).AddModels(urdf)
     add_ground(plant, config)
-    robot = RobotModel(str(prepare_urdf(spec, variant="pinocchio")), spec)
+    robot = controller_model(spec)
     # The grippers are position servos (Drake's implicit PD, clamped to the effort limit): a
     # closed command squeezes with the joint's full effort, whatever the object's width.
     gripper_joints = {g.joint for g in spec.grippers.values()}

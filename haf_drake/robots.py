@@ -14,3 +14,12 @@ def load_robot_spec(name: str) -> RobotSpec:
     if name not in ROBOTS:
         raise ValueError(f"unknown robot {name!r}; valid robots: {', '.join(sorted(ROBOTS))}")
     return load_spec_file(ROBOTS[name])
+
+
+def controller_model(spec: RobotSpec):
+    """The controller's Pinocchio model: the prepared URDF with the finger linkage fixed."""
+    from controllers.model import RobotModel
+
+    from .urdf_prep import prepare_urdf
+
+    return RobotModel(str(prepare_urdf(spec, variant="pinocchio")), spec)

@@ -174,7 +174,7 @@ def _inside(p_W: np.ndarray, inst: TaskInstance, container: str, *, above: float
 def _over_surface(p_W: np.ndarray, inst: TaskInstance, fixture: str, margin: float = 0.0) -> bool:
     X_WS = inst.surface_pose(fixture)
     p = X_WS.inverse() @ p_W
-    top = [pt for pt in inst.models[fixture].parts][0]["size"]   # the first part is the top
+    top = inst.models[fixture].parts[0]["size"]   # the first part is the top
     return bool(abs(p[0]) <= top[0] / 2 + margin and abs(p[1]) <= top[1] / 2 + margin)
 
 

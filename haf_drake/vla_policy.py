@@ -10,7 +10,6 @@ playing, and the first commands of the new chunk, whose time has passed, are ski
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 

@@ -42,12 +42,11 @@ def test_invalid_yaml_and_unknown_channel(tmp_path):
     scenario = parse_scenario({"name": "x", "commands": [{"channel": "head.roll", "kind": "step", "t": 1, "value": 0}]},
                               "x.yaml")
     from controllers.command import CommandLayout
-    from controllers.model import RobotModel
     from haf_drake.robots import load_robot_spec
-    from haf_drake.urdf_prep import prepare_urdf
+    from haf_drake.robots import controller_model
 
     spec = load_robot_spec("talos")
-    layout = CommandLayout.for_robot(RobotModel(prepare_urdf(spec, variant="pinocchio"), spec))
+    layout = CommandLayout.for_robot(controller_model(spec))
     with pytest.raises(SpecError, match="head.roll.*head.pan"):
         CommandScript(scenario, layout)
 

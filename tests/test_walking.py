@@ -71,12 +71,11 @@ def test_mpc_keeps_the_zmp_inside_support_while_stepping():
 
 def test_out_of_range_and_nan_move_commands_are_clamped_with_a_warning(caplog):
     from controllers.command import CommandLayout, CommandSanitizer
-    from controllers.model import RobotModel
     from haf_drake.robots import load_robot_spec
-    from haf_drake.urdf_prep import prepare_urdf
+    from haf_drake.robots import controller_model
 
     spec = load_robot_spec("talos")
-    layout = CommandLayout.for_robot(RobotModel(prepare_urdf(spec, variant="pinocchio"), spec))
+    layout = CommandLayout.for_robot(controller_model(spec))
     sanitize = CommandSanitizer(layout)
     cmd = layout.nominal.copy()
     cmd[layout.index("vx")] = 3.0

@@ -6,16 +6,15 @@ import pytest
 
 from controllers.command import CommandLayout
 from controllers.controller import WholeBodyController
-from controllers.model import RobotModel
 from controllers.wbqp import QpReferences, WholeBodyQP
 from haf_drake.robots import load_robot_spec
-from haf_drake.urdf_prep import prepare_urdf
+from haf_drake.robots import controller_model
 
 
 @pytest.fixture(scope="module")
 def robot():
     spec = load_robot_spec("talos")
-    return RobotModel(prepare_urdf(spec, variant="pinocchio"), spec)
+    return controller_model(spec)
 
 
 def standing_refs(robot, **kw):
