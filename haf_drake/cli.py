@@ -48,13 +48,15 @@ TASK_COLUMNS = ["seed", "score", "milestones", "fell", "duration_s", "wall_time_
 
 
 def cmd_sim_task(args) -> int:
-    from .episodes import RolloutConfig, rollout_worker
+    from .episodes import RolloutConfig, make_policy, parse_latency, rollout_worker
 
     seeds = parse_seeds(args.seeds) if args.seeds else [args.seed]
+    latency = parse_latency(args.latency)
+    make_policy(args.policy, 0, latency=latency, steer=args.steer)      # bad input fails before any simulation
     runs = []
     for seed in seeds:
         cfg = RolloutConfig(args.task, seed, ood=args.ood, policy=args.policy, noise=args.noise, robot=args.robot,
-                            duration=args.duration, record_html=args.record)
+                            duration=args.duration, record_html=args.record, steer=args.steer, latency=latency)
         runs.append(rollout_worker(cfg))
     if len(runs) == 1:
         r = dict(runs[0])
@@ -182,7 +184,7 @@ def cmd_collect(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from .episodes import evaluate
+    from .episodes import evaluate, parse_latency
     from .executor import resolve_backend
 
     tasks = _tasks_arg(args.tasks)
@@ -197,15 +199,39 @@ def cmd_eval(args) -> int:
                                    default=float) + "\n")
 
     result = evaluate(args.policy, tasks, seeds, ood=args.ood, robot=args.robot, workers=args.workers,
-                      backend=resolve_backend(args), ray_address=args.ray_address, on_result=keep)
+                      backend=resolve_backend(args), ray_address=args.ray_address, on_result=keep,
+                      steer=args.steer, latency=parse_latency(args.latency))
     rows = [{"task": t, **v} for t, v in result["tasks"].items()]
     rows.append({"task": "average", "score": result["average_score"]})
-    print_rows(rows, ["task", "score", "success", "rollouts", "falls", "errors", "milestone_rates"],
-               title=f"eval {args.policy}{' (ood)' if args.ood else ''}: normalized milestone score, {len(seeds)} seeds")
+    steered = f" steered by {args.steer}" if args.steer else ""
+    print_rows(rows, ["task", "score", "success", "rollouts", "falls", "errors", "milestone_rates", "duration_s",
+                      "jerk_rms"],
+               title=f"eval {args.policy}{steered}{' (ood)' if args.ood else ''}: normalized milestone score, "
+                     f"{len(seeds)} seeds")
     write_json(args.json, result)
     if partial is not None and partial.exists():
         partial.unlink()
     return 0
+
+
+def cmd_steer(args) -> int:
+    """Train a steering agent on the simulator (resumable)."""
+    from .steer_loop import steer
+
+    summary = steer(args.vla, args.method, args.task, args.out, data=args.data, ood=args.ood,
+                    episodes=args.episodes, robot=args.robot, k=args.k, fill=args.fill, bc_steps=args.bc_steps,
+                    utd=args.utd, seed=args.seed, duration=args.duration, restart=args.restart,
+                    refine_iters=args.refine_iters)
+    print_table(summary, title=f"steer {args.method} on {args.task}{' (ood)' if args.ood else ''}")
+    write_json(args.json, summary)
+    return 0
+
+
+def _vla_args(p) -> None:
+    p.add_argument("--steer", metavar="STEER_RUN", help="haf:RUN / flow:RUN: steer the VLA with this `haf-drake steer` run")
+    p.add_argument("--latency", default="none",
+                   help="VLA policies: a new chunk takes effect after none | measured (its inference time) | "
+                        "SECONDS; default: none")
 
 
 def cmd_dataset(args) -> int:
@@ -248,9 +274,13 @@ def cmd_train(args) -> int:
 
     from .robots import load_robot_spec
 
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     spec = load_robot_spec(args.robot)
     layout = ActionLayout(spec.group_slices())
-    ds = DemoDataset(args.data, horizon=args.horizon)
+    ds = DemoDataset(args.data, horizon=args.horizon, cache_bytes=int(args.cache_gb * 2**30))
     if ds.action_dim != len(spec.channels):
         raise ValueError(f"the datasets hold {ds.action_dim}-dimensional actions, robot {spec.name!r} has "
                          f"{len(spec.channels)} command channels")
@@ -258,7 +288,8 @@ def cmd_train(args) -> int:
         base = ckpt.load(args.init, expect_layout=layout, expect_robot=spec.name, expect_state_dim=ds.state_dim).model
         model = haf_from_flow(base, args.policy) if args.policy.startswith("haf") else base
     else:
-        model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon)
+        model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
+                             language=args.language)
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
                       warmup_steps=min(100, max(1, args.steps // 10)),
                       val_every=max(1, min(200, args.steps // 5)), checkpoint_every=max(1, min(500, args.steps // 2)))
@@ -285,6 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default="scripted", help="--task: who drives the robot; default: scripted (the expert)")
     p.add_argument("--ood", action="store_true", help="--task: the out-of-distribution variant")
     p.add_argument("--noise", type=float, default=0.0, help="--task: DART noise of the scripted expert; default: 0")
+    _vla_args(p)
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("collect", help="collect scripted demonstrations into a LeRobot v3 dataset",
@@ -320,6 +352,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=int, default=100, help="action chunk H; default: 100 (the paper)")
     p.add_argument("--seed", type=int, default=0, help="default: 0")
     p.add_argument("--restart", action="store_true", help="ignore checkpoints already in --out")
+    p.add_argument("--language", default="auto", choices=["auto", "minilm", "learned"],
+                   help="instruction encoder: the frozen all-MiniLM-L6-v2 (minilm), learned embeddings, or "
+                        "minilm when installed (auto); default: auto")
+    p.add_argument("--threads", type=int, help="torch CPU threads (1 leaves a core to a simulation); default: torch's")
+    p.add_argument("--cache-gb", type=float, default=4.0,
+                   help="decoded-video cache; the whole dataset should fit (about 1.3 GiB per 50 episodes); default: 4")
     p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
     p.add_argument("--json", metavar="PATH", help="write the training summary to PATH")
     p.set_defaults(func=cmd_train)
@@ -341,8 +379,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ood", action="store_true", help="the out-of-distribution variants")
     p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
     p.add_argument("--json", metavar="PATH", help="write per-rollout and per-task results to PATH")
+    _vla_args(p)
     add_executor_args(p)
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("steer", help="HAF-Steer / DSRL / Noise BC: steer a frozen VLA's noise with SAC in the simulator",
+                       description="Build the offline buffer from the task's demonstrations (flow inversion, DCT), "
+                                   "behaviour-clone the steering actor, then (haf-steer, dsrl) run online episodes "
+                                   "with the whole-body controller in the loop, one RL step per executed chunk, "
+                                   "mixed offline-online SAC after each. Checkpoints after every episode; rerun the "
+                                   "same command to resume. The VLA stays frozen.")
+    p.add_argument("--vla", required=True, help="the frozen VLA: a `haf-drake train` run or checkpoint (flow or haf)")
+    p.add_argument("--method", required=True, choices=["haf-steer", "dsrl", "noise-bc"], help="steering method")
+    p.add_argument("--task", required=True, help="task name (models/tasks)")
+    p.add_argument("--ood", action="store_true", help="steer on the out-of-distribution variant")
+    p.add_argument("--episodes", type=int, default=20, help="online episodes (noise-bc: none); default: 20")
+    p.add_argument("--out", required=True, help="steer run folder (resumed if it holds a run)")
+    p.add_argument("--data", help="demonstrations of the task; default: data/TASK")
+    p.add_argument("--bc-steps", type=int, default=2000, help="behaviour-cloning steps (eq. 7); default: 2000")
+    p.add_argument("--utd", type=int, default=20, help="SAC updates per new transition; default: 20")
+    p.add_argument("--k", type=int, default=8, help="kept DCT coefficients; default: 8 (the paper)")
+    p.add_argument("--fill", default="zero", choices=["zero", "noise"],
+                   help="dropped DCT coefficients on decoding: zeros (the paper) or fresh noise; default: zero")
+    p.add_argument("--refine-iters", type=int, default=0,
+                   help="fixed-point iterations per backward Euler step of the flow reversal (0: the paper's "
+                        "plain backward integration); default: 0")
+    p.add_argument("--seed", type=int, default=0, help="default: 0")
+    p.add_argument("--duration", type=float, help="episode time limit (s); default: the task's")
+    p.add_argument("--restart", action="store_true", help="start over, ignoring a run already in --out")
+    p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
+    p.add_argument("--json", metavar="PATH", help="write the run summary to PATH")
+    p.set_defaults(func=cmd_steer)
 
     p = sub.add_parser("demo", help="the upper-body demo, recorded to a Meshcat replay",
                        description="Run the upper_body scenario and write a standalone Meshcat replay.")

@@ -29,11 +29,35 @@ class RolloutConfig:
     record: bool = False
     duration: float | None = None
     record_html: str | None = None
+    steer: str | None = None            # a `haf-drake steer` run steering the VLA's noise
+    latency: str | float = "none"       # VLA chunks take effect after: none | measured | seconds
 
 
-def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none"):
+def parse_latency(text: str | float) -> str | float:
+    """`none`, `measured` or a number of seconds."""
+    if isinstance(text, (int, float)) or text in ("none", "measured"):
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"latency {text!r}: expected none, measured or seconds") from None
+
+
+def check_steer(policy: str, steer: str | None) -> None:
+    if steer is None:
+        return
+    if not policy.startswith(("haf:", "flow:")):
+        raise ValueError(f"--steer steers a flow or HAF VLA (haf:RUN or flow:RUN), not {policy!r}")
+    if not Path(steer).exists():
+        raise FileNotFoundError(f"--steer {steer}: no steering run there")
+
+
+def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none",
+                steer: str | None = None):
     """Policy by name: `scripted` (the privileged expert) or `KIND:RUN` (a trained checkpoint
-    folder; the kind is checked against the checkpoint's model)."""
+    folder; the kind is checked against the checkpoint's model), optionally steered by the
+    agent of a `haf-drake steer` run."""
+    check_steer(name, steer)
     if name == "scripted":
         from .experts import ScriptedExpert
 
@@ -42,6 +66,10 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
     if sep and kind in ("haf", "flow", "act") and run:
         if not Path(run).exists():
             raise FileNotFoundError(f"policy {name!r}: no run folder or checkpoint at {run}")
+        if steer is not None:
+            from .steer_loop import load_steered_policy
+
+            return load_steered_policy(run, steer, kind=kind, seed=seed, latency=latency)
         from .vla_policy import ChunkedVLAPolicy
 
         return ChunkedVLAPolicy(run, kind=kind, latency=latency, seed=seed)
@@ -52,10 +80,12 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     """Run one episode from its config (inside a worker); the recording rides along if asked."""
     from .rollout import run_task_episode
 
-    policy = make_policy(cfg.policy, cfg.seed, cfg.noise)
+    policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer)
     result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
                               duration=cfg.duration, record_html=cfg.record_html)
-    out = dict(result.summary, policy=cfg.policy, noise=cfg.noise)
+    out = dict(result.summary, policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency)
+    if hasattr(policy, "episode_stats"):
+        out.update(policy.episode_stats())
     events = getattr(policy, "events", None)
     if events is not None:
         out["expert_events"] = [[t, what, details] for t, what, details in events]
@@ -158,9 +188,13 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
 
 def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = False, robot: str = "talos",
              workers: int = 1, backend: str = "serial", ray_address: str | None = None, progress: bool = True,
-             on_result=None) -> dict:
+             on_result=None, steer: str | None = None, latency: str | float = "none") -> dict:
     """Score `policy` on each task and seed (the paper's normalized milestone score)."""
-    configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot) for t in tasks for s in seeds]
+    make_policy(policy, 0)                      # a bad name fails here (VLA weights load in the workers)
+    if steer is not None:                       # a steer run for another VLA or robot fails here
+        make_policy(policy, 0, steer=steer)
+    configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot, steer=steer, latency=latency)
+               for t in tasks for s in seeds]
     results = run_map(rollout_worker, configs, backend=backend, workers=workers, ray_address=ray_address,
                       progress=progress, desc=f"eval {policy}", on_result=on_result)
     rollouts = []
@@ -178,8 +212,15 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
                     "falls": int(sum(bool(r.get("fell")) for r in rs)),
                     "errors": int(sum("error" in r for r in rs)),
                     "milestone_rates": [float(np.mean([bool(r.get("milestones", [0, 0, 0])[k]) for r in rs]))
-                                        for k in range(3)]}
+                                        for k in range(3)],
+                    "duration_s": mean_of(r.get("duration_s") for r in rs),
+                    "jerk_rms": mean_of(r.get("jerk_rms") for r in rs)}
     average = float(np.mean([v["score"] for v in table.values()])) if table else 0.0
-    return {"policy": policy, "ood": ood, "seeds": seeds, "tasks": table, "average_score": average,
+    return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "tasks": table, "average_score": average,
             "rollouts": rollouts}
 
+
+
+def mean_of(values) -> float | None:
+    v = [float(x) for x in values if x is not None]
+    return float(np.mean(v)) if v else None

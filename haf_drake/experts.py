@@ -492,10 +492,13 @@ def clothes_retrieval(ex: ScriptedExpert, inst: TaskInstance):
     item, basket, washer = inst.spec.target["item"], inst.spec.target["into"], inst.spec.target["squat"]
     links = ex.obs.scene.objects[item]
     X_WW = inst.poses[washer]
-    # The link nearest the opening.
-    grab = int(np.argmin([(X_WW.inverse() @ X.translation())[0] for X in links]))
-    p = links[grab].translation()
-    yield from _washer_stance(ex, inst, washer, p, height=0.72)
+    # Stand for the link nearest the opening (an end of the cloth), but take its inner neighbour:
+    # held there, the cloth hangs on both sides of the hand; held by the end link, the other
+    # three pulled it out of the fingers along its axis.
+    depth = [(X_WW.inverse() @ X.translation())[0] for X in links]
+    near = int(np.argmin(depth))
+    grab = min(range(1, len(links) - 1), key=lambda k: abs(k - near))
+    yield from _washer_stance(ex, inst, washer, links[near].translation(), height=0.72)
     p = ex.obs.scene.objects[item][grab].translation() + [0, 0, 0.01]
     yield from ex.pick_point(p, "right", lift=0.05, down=ex.grasp_pitch(p))
     out = ex._hand("right") - 0.35 * np.r_[np.cos(ex.yaw), np.sin(ex.yaw), 0.0] + [0, 0, 0.05]

@@ -2,7 +2,7 @@
 
 Furniture is welded to the world; every other object is a free body held up by contact, so it
 can be grasped, slip, drop and roll. A cloth-like object is a chain of capsules joined by
-damped ball joints.
+damped universal joints.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from functools import lru_cache
 import numpy as np
 import yaml
 from pydrake.geometry import Box, Capsule, Cylinder, ProximityProperties, Sphere
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
-from pydrake.multibody.tree import BallRpyJoint, FixedOffsetFrame, RigidBody, SpatialInertia, UnitInertia
+from pydrake.multibody.tree import FixedOffsetFrame, RigidBody, SpatialInertia, UniversalJoint, UnitInertia
 
 from controllers.robot_spec import SpecError
 
@@ -171,15 +171,19 @@ def _add_chain(plant: MultibodyPlant, instance, name: str, chain: dict) -> list:
     X_along = RigidTransform(RollPitchYaw(0, np.pi / 2, 0), [0, 0, 0])  # capsule axis along the link's x
     inertia = SpatialInertia(float(chain["mass"]), [0, 0, 0],
                              UnitInertia.SolidCylinder(r, pitch, [1, 0, 0]))
+    # Universal joints bend the chain about the link's y and z (no twist, and, unlike an RPY ball
+    # joint, no singular configuration): the joint frame's x and y are the link's y and z.
+    R_LJ = RotationMatrix(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
     bodies = []
     for k in range(n):
         body = plant.AddRigidBody(f"{name}_{k}", instance, inertia)
         _register(plant, body, X_along, part, f"{name}_{k}", OBJECT_FRICTION)
         if bodies:
             # Joint frames at the touching ends: +pitch/2 on the parent, -pitch/2 on the child.
-            F = plant.AddFrame(FixedOffsetFrame(f"{name}_{k}_F", bodies[-1].body_frame(), RigidTransform([pitch / 2, 0, 0])))
-            M = plant.AddFrame(FixedOffsetFrame(f"{name}_{k}_M", body.body_frame(), RigidTransform([-pitch / 2, 0, 0])))
-            plant.AddJoint(BallRpyJoint(f"{name}_joint_{k}", F, M, damping=float(chain.get("damping", 0.002))))
+            F = plant.AddFrame(FixedOffsetFrame(f"{name}_{k}_F", bodies[-1].body_frame(),
+                                                RigidTransform(R_LJ, [pitch / 2, 0, 0])))
+            M = plant.AddFrame(FixedOffsetFrame(f"{name}_{k}_M", body.body_frame(), RigidTransform(R_LJ, [-pitch / 2, 0, 0])))
+            plant.AddJoint(UniversalJoint(f"{name}_joint_{k}", F, M, damping=float(chain.get("damping", 0.002))))
         bodies.append(body)
     return bodies
 

@@ -5,6 +5,7 @@ observation (image, `observation.state`, instruction), samples a chunk of H comm
 queues its first `execute`. With `latency="measured"` (or a number of seconds) a new chunk
 takes effect only after that delay, as on a real robot: meanwhile the previous chunk keeps
 playing, and the first commands of the new chunk, whose time has passed, are skipped.
+The executed commands are kept, so a rollout reports their smoothness (:func:`command_jerk`).
 """
 
 from __future__ import annotations
@@ -18,19 +19,31 @@ from .rollout import Observation, TaskPolicy
 COMMAND_PERIOD = 0.05
 
 
+def command_jerk(commands: np.ndarray, joint_channels: list[int], dt: float = COMMAND_PERIOD) -> dict:
+    """Smoothness of an executed command stream (T, D): the third finite difference of its
+    joint-target channels (rad/s^3), as RMS over time and channels and as the peak."""
+    a = np.asarray(commands, float)[:, joint_channels]
+    if len(a) < 4:
+        return {"jerk_rms": None, "jerk_max": None}
+    j = np.diff(a, n=3, axis=0) / dt**3
+    return {"jerk_rms": float(np.sqrt(np.mean(j**2))), "jerk_max": float(np.abs(j).max())}
+
+
 class ChunkedVLAPolicy(TaskPolicy):
     uses_camera = True
 
     def __init__(self, run: str, *, kind: str | None = None, execute: int = 40, latency: str | float = "none",
-                 seed: int = 0, num_steps: int | None = None):
+                 seed: int = 0, num_steps: int | None = None, policy=None):
         if execute < 1:
             raise ValueError(f"execute must be at least 1 command, got {execute}")
         if not (latency in ("none", "measured") or isinstance(latency, (int, float))):
             raise ValueError(f"latency {latency!r}: expected none, measured or seconds")
         self.run, self.kind, self.execute, self.latency = run, kind, execute, latency
         self.seed, self.num_steps = seed, num_steps
-        self.policy = None
+        self.policy = policy                      # a LoadedPolicy; loaded from `run` on reset if None
         self.latencies_s: list[float] = []
+        self.executed: list[np.ndarray] = []
+        self.joint_channels: list[int] = []
 
     def reset(self, inst, layout, robot) -> None:
         from policies.layout import ActionLayout
@@ -52,6 +65,8 @@ class ChunkedVLAPolicy(TaskPolicy):
         self.index = 0
         self.pending: tuple[int, np.ndarray, int] | None = None   # (switch tick, chunk, start index)
         self.hold = layout.nominal.copy()
+        self.latencies_s, self.executed = [], []
+        self.joint_channels = [i for i, ch in enumerate(layout.spec.channels) if ch.joint is not None]
 
     def wants_image(self, tick: int) -> bool:
         return tick % self.execute == 0
@@ -64,7 +79,7 @@ class ChunkedVLAPolicy(TaskPolicy):
 
     def act(self, obs: Observation) -> np.ndarray:
         if obs.tick % self.execute == 0 and obs.image is not None:
-            chunk = self.policy.predict_chunk(obs.image, obs.state, obs.instruction)
+            chunk = self.predict(obs)
             self.latencies_s.append(self.policy.last_latency_s)
             delay = self._delay_ticks(self.policy.last_latency_s)
             self.pending = (obs.tick + delay, chunk, delay)
@@ -74,4 +89,15 @@ class ChunkedVLAPolicy(TaskPolicy):
         if self.chunk is not None and self.index < len(self.chunk):
             self.hold = np.asarray(self.chunk[self.index], float)   # past the chunk's end: hold its last
             self.index += 1
+        self.executed.append(self.hold.copy())
         return self.hold.copy()
+
+    def predict(self, obs: Observation) -> np.ndarray:
+        """A chunk (H, D) in robot units for this observation."""
+        return self.policy.predict_chunk(obs.image, obs.state, obs.instruction)
+
+    def episode_stats(self) -> dict:
+        """What a rollout reports about this policy: latency and command smoothness."""
+        lat = np.asarray(self.latencies_s)
+        return {"chunks": len(lat), "latency_ms_mean": 1e3 * float(lat.mean()) if len(lat) else None,
+                **command_jerk(np.asarray(self.executed), self.joint_channels)}

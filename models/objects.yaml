@@ -3,7 +3,7 @@
 # surface: height of the top a thing rests on (fixtures), used by `rests_on:` in task files.
 # Part shapes: box {size: [x, y, z]}, sphere {radius}, cylinder {radius, length} (along z),
 # capsule {radius, length}. pose: [x, y, z] or [x, y, z, roll, pitch, yaw] in the object frame.
-# chain: a row of `links` capsules (each `mass`) joined by damped ball joints: cloth-like.
+# chain: a row of `links` capsules (each `mass`) joined by damped universal joints (bending, no twist): cloth-like.
 
 table:
   static: true
@@ -140,12 +140,12 @@ ball:                 # wide enough to seat between the gripper's two-finger sid
     - {shape: sphere, radius: 0.036, pose: [0, 0, 0.036], color: [0.9, 0.4, 0.1, 1]}
   grasp: {any: [0, 0, 0.036]}
 
-clothes:              # a light non-rigid piece: capsules joined by damped ball joints
+clothes:              # a light non-rigid piece: capsules joined by damped universal joints
   chain:
     links: 4
     radius: 0.022
     length: 0.04        # capsule cylinder length; links touch end to end along x
     mass: 0.03          # per link
-    damping: 0.002      # N m s / rad at each ball joint
+    damping: 0.002      # N m s / rad per axis of each joint
     color: [0.3, 0.7, 0.9, 1]
   grasp: {any: [0, 0, 0]}       # a link's centre (chains are grasped by a link)

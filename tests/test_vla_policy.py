@@ -85,3 +85,14 @@ def test_tiny_checkpoint_drives_the_task_loop(tmp_path):
     assert result.recording["frames"].std() > 5
     with pytest.raises(ValueError, match="holds a 'flow' model, not 'haf'"):
         run_task_episode("toy_storage", 0, make_policy(f"haf:{tmp_path / 'run'}", 0), duration=0.1)
+
+
+def test_command_jerk_of_known_streams():
+    from haf_drake.vla_policy import command_jerk
+
+    t = np.arange(40) * 0.05
+    cubic = np.stack([t**3, np.full_like(t, 2.0), 5 * t], 1)    # jerk 6 on channel 0, 0 elsewhere
+    j = command_jerk(cubic, [0], dt=0.05)
+    assert j["jerk_rms"] == pytest.approx(6.0, rel=1e-6) and j["jerk_max"] == pytest.approx(6.0, rel=1e-6)
+    assert command_jerk(cubic, [1, 2], dt=0.05)["jerk_rms"] == pytest.approx(0.0, abs=1e-6)
+    assert command_jerk(cubic[:3], [0])["jerk_rms"] is None                # too short to tell

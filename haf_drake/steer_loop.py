@@ -1,0 +1,297 @@
+"""HAF-Steer against the simulator (paper section 4): the frozen VLA drives Talos through the
+whole-body controller while a small SAC agent picks each chunk's initial noise.
+
+* :class:`SteeredVLAPolicy`: the receding-horizon VLA policy whose chunks start from steered
+  noise: features x -> actor z -> codec decode (eq. 9) -> the VLA's (stage-3) noise.
+* :func:`offline_episodes`: the demonstrations cut at the decision points the closed loop uses
+  (every 40 commands), with their demonstrated H-step chunks, for the offline buffer (eq. 6).
+* :func:`steer`: ``haf-drake steer``. BC initialisation (eq. 7) on the offline buffer, then one
+  simulated episode after another: one RL step is one executed chunk, the sparse terminal reward
+  is 1 when the episode reaches all three milestones, a fall terminates. After each episode,
+  ``utd`` mixed offline-online SAC updates (eq. 8) per new transition; the run folder is
+  checkpointed, so an interrupted run resumes after its last finished episode.
+
+Methods: ``haf-steer`` (K = 8 DCT coefficients per dimension), ``dsrl`` (one D-dimensional
+noise vector repeated over the horizon, same BC + mixed SAC pipeline, so the comparison isolates
+the noise parametrisation) and ``noise-bc`` (the BC-initialised spectral actor, no online SAC).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+import numpy as np
+
+from .vla_policy import ChunkedVLAPolicy
+
+METHODS = ("haf-steer", "dsrl", "noise-bc")
+STATE_FILE, EPISODES_FILE = "online_state.pt", "episodes.jsonl"
+ONLINE_SEED0 = 1000            # online episodes use seeds 1000, 1001, ... (evaluation: 0-999)
+ONLINE_CAPACITY = 20_000       # online transitions kept (about 1000 episodes of 20 chunks)
+
+
+class SteeredVLAPolicy(ChunkedVLAPolicy):
+    """A ChunkedVLAPolicy whose every chunk is sampled from the agent's decoded noise; the
+    decisions (features, latent) are kept for the replay buffer."""
+
+    def __init__(self, run: str, agent, codec, *, deterministic: bool, seed: int = 0,
+                 latency: str | float = "none", policy=None, kind: str | None = None):
+        super().__init__(run, kind=kind, latency=latency, seed=seed, policy=policy)
+        import torch
+
+        self.agent, self.codec, self.deterministic = agent, codec, deterministic
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def reset(self, inst, layout, robot) -> None:
+        super().reset(inst, layout, robot)
+        self.features: list[np.ndarray] = []
+        self.latents: list[np.ndarray] = []
+
+    def predict(self, obs) -> np.ndarray:
+        from policies.steer.steering import steer_features
+
+        lp = self.policy
+        batch = {"image": np.asarray(obs.image, np.uint8)[None],
+                 "state": lp.normalizer.normalize("state", np.asarray(obs.state, np.float32)[None]),
+                 "instruction": [obs.instruction]}
+        x = steer_features(lp.model, batch)
+        z = self.agent.act(x, self.deterministic)
+        noise = self.codec.decode(z, self.generator)
+        key = "noise" if lp.kind == "flow" else "stage3_noise"
+        chunk = lp.predict_chunk(obs.image, obs.state, obs.instruction, **{key: noise})
+        self.features.append(x[0].numpy())
+        self.latents.append(z[0].numpy())
+        return chunk
+
+
+def offline_episodes(dataset, normalizer, execute: int = 40):
+    """Each demonstration as {"obs": decision-point observations plus the last frame,
+    "actions": (T, H, D) normalized demonstrated chunks, "success"}."""
+    for ep, row in enumerate(dataset.episodes):
+        arr = dataset.episode_arrays(ep)
+        n = len(arr["action"])
+        ticks = list(range(0, n, execute))
+        state = normalizer.normalize("state", arr["state"].astype(np.float32))
+        obs = [{"image": arr["frames"][t], "state": state[t], "instruction": arr["instruction"]}
+               for t in ticks + [n - 1]]
+        chunks = np.stack([dataset.chunk(ep, t)[0] for t in ticks]).astype(np.float32)
+        yield {"obs": obs, "actions": normalizer.normalize("actions", chunks),
+               "success": bool(row.get("success", True))}
+
+
+def demo_round_trip(vla, demos: list[dict], codec, max_chunks: int = 32, refine_iters: int = 0) -> dict:
+    """Flow reversal checked on demonstrated chunks (normalized units): invert with the sampler's
+    step count, regenerate from that noise ("inversion"), and from the noise after the codec
+    ("codec": DCT truncation to K coefficients, or DSRL's repeat)."""
+    import torch
+
+    from policies.flow import euler_integrate
+    from policies.steer.inversion import round_trip, velocity_fn_for
+
+    obs, chunks = [], []
+    for d in demos:
+        for o, a in zip(d["obs"][:-1], d["actions"]):
+            obs.append(o)
+            chunks.append(a)
+    obs, chunks = obs[:max_chunks], torch.as_tensor(np.stack(chunks[:max_chunks]))
+    batch = {"image": np.stack([o["image"] for o in obs]), "state": np.stack([o["state"] for o in obs]),
+             "instruction": [o["instruction"] for o in obs]}
+    fn = velocity_fn_for(vla, batch, chunks)
+    steps = vla.config.num_steps
+    plain = round_trip(fn, chunks, steps, refine_iters)
+    coded = euler_integrate(fn, codec.decode(codec.encode(plain["noise"])), steps)
+    err = coded - chunks
+    return {"chunks": len(obs), "inversion_rmse": plain["rmse"], "inversion_relative": plain["relative"],
+            "codec_rmse": float(err.pow(2).mean().sqrt()),
+            "codec_relative": float(err.norm() / chunks.norm().clamp_min(1e-12))}
+
+
+def _load_vla(vla_run: str, robot: str, seed: int):
+    """(LoadedPolicy, robot spec): the checkpoint, refused if made for another robot or layout."""
+    from policies.layout import ActionLayout
+    from policies.runtime import LoadedPolicy
+
+    from .observation import proprio_names
+    from .robots import controller_model, load_robot_spec
+
+    spec = load_robot_spec(robot)
+    lp = LoadedPolicy(vla_run, expect_layout=ActionLayout(spec.group_slices()), expect_robot=spec.name,
+                      expect_state_dim=len(proprio_names(controller_model(spec))), seed=seed)
+    return lp, spec
+
+
+def _make_codec(method: str, horizon: int, action_dim: int, k: int, fill: str):
+    from policies.steer.spectral import DSRLCodec, SpectralCodec
+
+    return DSRLCodec(horizon, action_dim) if method == "dsrl" else SpectralCodec(horizon, action_dim, k, fill=fill)
+
+
+def _check_resume(meta: dict, expect: dict) -> None:
+    for key, value in expect.items():
+        if meta.get(key) != value:
+            raise ValueError(f"steer run was made with {key}={meta.get(key)!r}, this command asks for "
+                             f"{value!r}; use another --out or --restart")
+
+
+def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | Path | None = None,
+          ood: bool = False, episodes: int = 20, robot: str = "talos", k: int = 8, fill: str = "zero",
+          bc_steps: int = 2000, utd: int = 20, seed: int = 0, duration: float | None = None, refine_iters: int = 0,
+          restart: bool = False, progress: bool = True) -> dict:
+    """Train a steering agent for `task` against the simulator; returns the run summary."""
+    import torch
+    from tqdm import tqdm
+
+    from policies.demo_dataset import DemoDataset
+    from policies.steer.sac import ReplayBuffer, SACConfig, SpectralSAC, episode_transitions
+    from policies.steer.steering import (build_offline_buffer, feature_dim, freeze, load_steer_run,
+                                         save_steer_run, steer_meta, vla_fingerprint)
+
+    from .episodes import mean_of
+    from .rollout import run_task_episode
+    from .tasks import load_task
+
+    if method not in METHODS:
+        raise ValueError(f"unknown steering method {method!r}; valid: {', '.join(METHODS)}")
+    load_task(task)
+    lp, spec = _load_vla(vla_run, robot, seed)
+    if lp.kind not in ("flow", "haf"):
+        raise ValueError(f"{vla_run} holds a {lp.kind!r} model; steering needs a flow or HAF VLA")
+    vla = freeze(lp.model)
+    fingerprint = vla_fingerprint(vla)
+    out = Path(out)
+    expect = {"method": method, "task": task, "ood": ood, "vla_fingerprint": fingerprint}
+    online_episodes = 0 if method == "noise-bc" else episodes
+
+    data = Path(data) if data else Path("data") / task
+    resumed = (out / STATE_FILE).exists() and not restart
+    if resumed:
+        agent, codec, meta = load_steer_run(out, vla, robot=spec.name)
+        _check_resume(meta, expect)
+        state = torch.load(out / STATE_FILE, weights_only=False)
+        agent.actor_opt.load_state_dict(state["actor_opt"])
+        agent.critic_opt.load_state_dict(state["critic_opt"])
+        agent.alpha_opt.load_state_dict(state["alpha_opt"])
+        agent.critic_target.load_state_dict(state["critic_target"])
+        agent.updates, agent.rng = state["updates"], state["rng"]
+        agent.generator.set_state(state["generator"])
+        online, offline = _restore_buffer(state["online"]), _restore_buffer(state["offline"])
+        done_eps, bc_loss = state["episodes_done"], state["bc_loss"]
+        round_trip = meta.get("round_trip")
+    else:
+        if not data.exists():
+            raise FileNotFoundError(f"no demonstrations for {task} at {data} (run `haf-drake collect --task {task} "
+                                    f"--episodes 10 --out {data}`, or pass --data)")
+        ds = DemoDataset(data, horizon=lp.horizon)
+        held = json.loads((data / "meta" / "info.json").read_text()).get("haf_task")
+        if held != task:
+            raise ValueError(f"{data} holds demonstrations of {held!r}, not {task!r}")
+        codec = _make_codec(method, lp.horizon, lp.layout.dim, k, fill)
+        demos = list(offline_episodes(ds, lp.normalizer))
+        offline, codec, _ = build_offline_buffer(vla, demos, codec, refine_iters=refine_iters)
+        round_trip = demo_round_trip(vla, demos, codec, refine_iters=refine_iters)
+        cfg = SACConfig(utd=utd, seed=seed)
+        agent = SpectralSAC(feature_dim(vla), codec.latent_dim, 3.0, cfg)
+        bc = agent.bc_pretrain(offline, bc_steps) if bc_steps else [float("nan")]
+        bc_loss = float(np.mean(bc[-50:]))
+        online = ReplayBuffer(feature_dim(vla), codec.latent_dim, capacity=ONLINE_CAPACITY)
+        done_eps = []
+        out.mkdir(parents=True, exist_ok=True)
+        (out / EPISODES_FILE).write_text("")
+    meta = {**steer_meta(vla, lp.meta, method, codec), "robot": spec.name, "task": task, "ood": ood,
+            "vla_run": str(vla_run), "online_episodes_planned": online_episodes, "bc_steps": bc_steps,
+            "refine_iters": refine_iters,
+            "offline_transitions": len(offline), "bc_loss": bc_loss, "round_trip": round_trip}
+
+    def checkpoint():
+        save_steer_run(out, agent, codec, meta)
+        torch.save({"actor_opt": agent.actor_opt.state_dict(), "critic_opt": agent.critic_opt.state_dict(),
+                    "alpha_opt": agent.alpha_opt.state_dict(), "critic_target": agent.critic_target.state_dict(),
+                    "updates": agent.updates, "rng": agent.rng, "generator": agent.generator.get_state(),
+                    "online": _buffer_state(online), "offline": _buffer_state(offline),
+                    "episodes_done": done_eps, "bc_loss": bc_loss}, out / (STATE_FILE + ".tmp"))
+        (out / (STATE_FILE + ".tmp")).replace(out / STATE_FILE)
+
+    if not resumed:
+        checkpoint()
+    writer = _tb_writer(out)
+    bar = tqdm(total=online_episodes, initial=len(done_eps), desc=f"steer {method} {task}", disable=not progress)
+    try:
+        while len(done_eps) < online_episodes:
+            i = len(done_eps)
+            ep_seed = ONLINE_SEED0 + i
+            lp.generator.manual_seed(ep_seed)
+            pol = SteeredVLAPolicy(vla_run, agent, codec, deterministic=False, seed=ep_seed, policy=lp)
+            t0 = time.perf_counter()
+            res = run_task_episode(task, ep_seed, pol, ood=ood, robot=robot, duration=duration)
+            s = res.summary
+            ok = s["score"] >= 100.0 - 1e-6 and not s["fell"]
+            xs = np.asarray(pol.features, np.float32)
+            zs = np.asarray(pol.latents, np.float32)
+            sac = {}
+            if len(zs):
+                tr = episode_transitions(np.concatenate([xs, xs[-1:]]), zs, ok, terminated=ok or s["fell"])
+                online.add_batch(tr["obs"], tr["action"], tr["reward"], tr["next_obs"], tr["done"])
+                for _ in range(len(zs)):
+                    sac = agent.train_step(offline, online)
+            row = {"episode": i, "seed": ep_seed, "score": s["score"], "success": ok, "fell": s["fell"],
+                   "milestones": s["milestones"], "decisions": len(zs), "duration_s": s["duration_s"],
+                   "wall_time_s": time.perf_counter() - t0, "updates": agent.updates,
+                   **pol.episode_stats(), **{f"sac_{k}": v for k, v in sac.items()}}
+            done_eps.append(row)
+            with (out / EPISODES_FILE).open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            if writer is not None:
+                for key in ("score", "success", "fell", "jerk_rms", *(f"sac_{k}" for k in sac)):
+                    if row.get(key) is not None:
+                        writer.add_scalar(f"episode/{key}", float(row[key]), i)
+                writer.flush()
+            checkpoint()
+            bar.update(1)
+            bar.set_postfix(score=f"{s['score']:.0f}", success=sum(r["success"] for r in done_eps))
+    finally:
+        bar.close()
+        if writer is not None:
+            writer.close()
+    return {"method": method, "task": task, "ood": ood, "vla_run": str(vla_run), "out": str(out),
+            "online_episodes": len(done_eps), "online_successes": int(sum(r["success"] for r in done_eps)),
+            "online_falls": int(sum(r["fell"] for r in done_eps)), "updates": agent.updates,
+            "offline_transitions": len(offline), "bc_loss": bc_loss, "round_trip": round_trip,
+            "jerk_rms_mean": mean_of([r.get("jerk_rms") for r in done_eps])}
+
+
+def _buffer_state(buf) -> dict:
+    """A replay buffer's filled part, for the checkpoint."""
+    n = len(buf)
+    return {"capacity": buf.capacity, "ptr": buf.ptr, "data": {k: v[:n].copy() for k, v in buf.data.items()}}
+
+
+def _restore_buffer(state: dict):
+    from policies.steer.sac import ReplayBuffer
+
+    data = state["data"]
+    buf = ReplayBuffer(data["obs"].shape[1], data["action"].shape[1], state["capacity"])
+    n = len(data["reward"])
+    for k, v in data.items():
+        buf.data[k][:n] = v
+    buf.size, buf.ptr = n, state["ptr"]
+    return buf
+
+
+def _tb_writer(out: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except Exception:   # tensorboard not installed: episodes.jsonl still has everything
+        return None
+    return SummaryWriter(str(out / "tb"))
+
+
+def load_steered_policy(vla_run: str, steer_run: str, *, kind: str | None, seed: int,
+                        latency: str | float = "none", robot: str = "talos") -> SteeredVLAPolicy:
+    """The deterministic steered policy of a finished steering run, for evaluation."""
+    from policies.steer.steering import load_steer_run
+
+    lp, spec = _load_vla(vla_run, robot, seed)
+    agent, codec, _ = load_steer_run(steer_run, lp.model, robot=spec.name)
+    return SteeredVLAPolicy(vla_run, agent, codec, deterministic=True, seed=seed, latency=latency, policy=lp,
+                            kind=kind)

@@ -1,0 +1,95 @@
+"""HAF-Steer in the simulator: offline buffer from a real demonstration, online episodes with
+the controller in the loop, resume, a frozen VLA, steered evaluation and refusals."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from haf_drake.cli import main
+from haf_drake.episodes import collect
+
+
+@pytest.fixture(scope="module")
+def toys(tmp_path_factory):
+    """One short toy-storage rollout as a dataset and a tiny flow VLA trained on it for 3 steps."""
+    root = tmp_path_factory.mktemp("steer")
+    data = root / "toys"
+    collect("toy_storage", 1, data, keep_failed=True, duration=2.5, progress=False)
+    run = root / "vla"
+    assert main(["train", "--policy", "flow", "--data", str(data), "--out", str(run), "--steps", "3",
+                 "--batch-size", "4", "--language", "learned"]) == 0
+    return root, data, run
+
+
+def _fingerprint(run):
+    from policies import checkpoint as ckpt
+    from policies.steer.steering import vla_fingerprint
+
+    return vla_fingerprint(ckpt.load(run).model)
+
+
+def test_online_steering_resumes_and_keeps_the_vla_frozen(toys, capsys):
+    root, data, run = toys
+    out = root / "hs"
+    before = _fingerprint(run)
+    args = ["steer", "--vla", str(run), "--method", "haf-steer", "--task", "toy_storage", "--data", str(data),
+            "--out", str(out), "--episodes", "1", "--duration", "2.2", "--bc-steps", "5", "--utd", "2",
+            "--json", str(root / "hs.json")]
+    assert main(args) == 0
+    rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert len(rows) == 1 and rows[0]["decisions"] == 2          # chunks at ticks 0 and 40
+    assert rows[0]["updates"] == 2 * 2 and rows[0]["jerk_rms"] is not None and np.isfinite(rows[0]["jerk_rms"])
+    summary = json.loads((root / "hs.json").read_text())
+    assert summary["offline_transitions"] == 2                      # decisions at frames 0 and 40 of 50
+    # Resume: the finished episode is kept, one more runs (its own seed).
+    args[args.index("--episodes") + 1] = "2"
+    assert main(args) == 0
+    rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert [r["seed"] for r in rows] == [1000, 1001] and rows[1]["updates"] == 8
+    assert _fingerprint(run) == before                              # the VLA's weights are untouched
+
+    # The steered policy drives a rollout.
+    assert main(["sim", "--task", "toy_storage", "--policy", f"flow:{run}", "--steer", str(out),
+                 "--duration", "2.2", "--json", str(root / "sim.json")]) == 0
+    sim = json.loads((root / "sim.json").read_text())
+    assert sim["steer"] == str(out) and sim["chunks"] == 2
+
+    # The same folder asked for another method is refused, and left as it was.
+    assert main(["steer", "--vla", str(run), "--method", "dsrl", "--task", "toy_storage", "--data", str(data),
+                 "--out", str(out), "--episodes", "1"]) == 2
+    assert "method='haf-steer'" in capsys.readouterr().err
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 2
+
+
+def test_noise_bc_has_no_online_episodes_and_dsrl_is_dc_only(toys):
+    root, data, run = toys
+    assert main(["steer", "--vla", str(run), "--method", "noise-bc", "--task", "toy_storage", "--data", str(data),
+                 "--out", str(root / "nbc"), "--bc-steps", "5", "--json", str(root / "nbc.json")]) == 0
+    assert json.loads((root / "nbc.json").read_text())["online_episodes"] == 0
+    assert main(["steer", "--vla", str(run), "--method", "dsrl", "--task", "toy_storage", "--data", str(data),
+                 "--out", str(root / "dsrl"), "--episodes", "0", "--bc-steps", "5"]) == 0
+    meta = json.loads((root / "dsrl" / "steer.json").read_text())
+    assert meta["codec"]["kind"] == "dsrl" and meta["act_dim"] == 25
+
+
+def test_steer_run_for_another_vla_or_task_data_is_refused(toys, tmp_path, capsys):
+    root, data, run = toys
+    other = tmp_path / "other"
+    assert main(["train", "--policy", "flow", "--data", str(data), "--out", str(other), "--steps", "3",
+                 "--batch-size", "4", "--seed", "1", "--language", "learned"]) == 0
+    nbc = root / "nbc2"
+    assert main(["steer", "--vla", str(run), "--method", "noise-bc", "--task", "toy_storage", "--data", str(data),
+                 "--out", str(nbc), "--bc-steps", "2"]) == 0
+    capsys.readouterr()
+    refused = {"made for VLA weights": ["sim", "--task", "toy_storage", "--policy", f"flow:{other}", "--steer",
+                                        str(nbc), "--duration", "0.5"],
+               "holds demonstrations of 'toy_storage', not 'basket_transfer'": [
+                   "steer", "--vla", str(run), "--method", "noise-bc", "--task", "basket_transfer", "--data",
+                   str(data), "--out", str(tmp_path / "x")],
+               "steers a flow or HAF VLA": ["sim", "--task", "toy_storage", "--policy", "scripted", "--steer", str(nbc)]}
+    for message, argv in refused.items():
+        assert main(argv) == 2
+        assert message in capsys.readouterr().err
