@@ -190,6 +190,10 @@ def cmd_eval(args) -> int:
     tasks = _tasks_arg(args.tasks)
     seeds = parse_seeds(args.seeds) if "-" in args.seeds or "," in args.seeds else list(range(int(args.seeds)))
     partial = Path(args.json).with_suffix(".partial.jsonl") if args.json else None
+    finished = []
+    if partial is not None and partial.exists():      # an interrupted run of this evaluation: resume it
+        finished = [json.loads(line) for line in partial.read_text().splitlines() if line.strip()]
+        print(f"resuming: {len(finished)} finished rollouts in {partial}")
 
     def keep(_i, r):                 # finished rollouts survive an interrupted evaluation
         if partial is not None:
@@ -200,7 +204,7 @@ def cmd_eval(args) -> int:
 
     result = evaluate(args.policy, tasks, seeds, ood=args.ood, robot=args.robot, workers=args.workers,
                       backend=resolve_backend(args), ray_address=args.ray_address, on_result=keep,
-                      steer=args.steer, latency=parse_latency(args.latency))
+                      steer=args.steer, latency=parse_latency(args.latency), finished=finished)
     rows = [{"task": t, **v} for t, v in result["tasks"].items()]
     rows.append({"task": "average", "score": result["average_score"]})
     steered = f" steered by {args.steer}" if args.steer else ""

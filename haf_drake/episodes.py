@@ -188,17 +188,23 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
 
 def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = False, robot: str = "talos",
              workers: int = 1, backend: str = "serial", ray_address: str | None = None, progress: bool = True,
-             on_result=None, steer: str | None = None, latency: str | float = "none") -> dict:
-    """Score `policy` on each task and seed (the paper's normalized milestone score)."""
+             on_result=None, steer: str | None = None, latency: str | float = "none",
+             finished: list[dict] | None = None) -> dict:
+    """Score `policy` on each task and seed (the paper's normalized milestone score).
+    `finished`: rollouts of an interrupted run of the same evaluation; their seeds are not rerun."""
     make_policy(policy, 0)                      # a bad name fails here (VLA weights load in the workers)
     if steer is not None:                       # a steer run for another VLA or robot fails here
         make_policy(policy, 0, steer=steer)
     configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot, steer=steer, latency=latency)
                for t in tasks for s in seeds]
-    results = run_map(rollout_worker, configs, backend=backend, workers=workers, ray_address=ray_address,
-                      progress=progress, desc=f"eval {policy}", on_result=on_result)
+    done = {(r["task"], r["seed"]): r for r in finished or [] if "error" not in r and r.get("policy") == policy
+            and r.get("ood") == ood and r.get("steer") == steer and r.get("latency", "none") == latency}
+    todo = [c for c in configs if (c.task, c.seed) not in done]
+    results = dict(zip(todo, run_map(rollout_worker, todo, backend=backend, workers=workers, ray_address=ray_address,
+                                     progress=progress, desc=f"eval {policy}", on_result=on_result)))
     rollouts = []
-    for cfg, r in zip(configs, results):
+    for cfg in configs:
+        r = done.get((cfg.task, cfg.seed)) or results[cfg]
         if is_error(r):
             rollouts.append({**asdict(cfg), "error": r["error"], "score": 0.0, "fell": False})
         else:

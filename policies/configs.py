@@ -77,17 +77,17 @@ class FlowVLAConfig(_ConfigIO):
 
     @classmethod
     def base(cls, **kw) -> "FlowVLAConfig":
-        """pi0.5's proportions at CPU size (about 9M parameters): a heavy vision-language
-        prefix (576 image tokens from a 192 px head image, a 2-layer ViT-style vision tower
-        in SigLIP's place, MLP ratio 8 as Gemma's 16384 / 2048) and a narrow action expert
-        (width 1/4 of the prefix, MLP ratio 4 as pi0's 300M expert). The prefix is computed
-        once per chunk and costs about 20 denoising steps of the expert, so HAF's 3 x 10
-        steps cost about 1.7x a 10-step sample here (1 CPU thread), against 3.3x for
-        ``small``, whose prefix costs under 2 steps. Training costs about 0.4 s per sample
-        on one CPU core (``small``: 0.04 s)."""
-        base = dict(horizon=100, image_size=192, image_downsamples=3, image_channels=48,
+        """pi0.5's proportions at CPU size (about 14.5 M parameters): a heavy vision-language
+        prefix (784 image tokens from a 224 px head image, as pi0.5's three 256-token views;
+        a 6-layer ViT-style vision tower in SigLIP's place, 1.5x the 4-layer prefix as
+        SigLIP's 27 layers to Gemma's 18; MLP ratio 8 as Gemma's 16384 / 2048) and a narrow
+        action expert (width 1/4 of the prefix, MLP ratio 4 as pi0's 300M expert). The prefix
+        is computed once per chunk; it costs tens of expert denoising steps (pi0.5's, by
+        FLOPs, over a hundred), which is what keeps HAF's 3 x 10 steps near 1.6x a 10-step
+        sample (``haf-drake bench vla``). ``small``'s prefix costs under 2 steps (3.3x)."""
+        base = dict(horizon=100, image_size=224, image_downsamples=3, image_channels=48,
                     width=256, depth=4, heads=4, expert_width=64, mlp_ratio=8.0,
-                    expert_mlp_ratio=4.0, vision_layers=2, vocab_size=2048,
+                    expert_mlp_ratio=4.0, vision_layers=6, vocab_size=2048,
                     max_text_tokens=16)
         return cls(**{**base, **kw})
 

@@ -63,3 +63,17 @@ def test_failed_episodes_are_dropped_by_default(tmp_path):
     out = tmp_path / "strict"
     summary = collect("basket_transfer", 1, out, duration=0.5, progress=False, max_attempts_factor=1.0)
     assert summary["kept"] == 0 and summary["attempted"] == 1
+
+
+def test_evaluation_resumes_from_finished_rollouts(tmp_path):
+    """`eval --json P` picks up P.partial.jsonl: finished seeds are not rolled out again."""
+    from haf_drake.cli import main
+
+    row = {"task": "toy_storage", "seed": 0, "ood": False, "policy": "scripted", "steer": None, "latency": "none",
+           "score": 100.0, "milestones": [True, True, True], "fell": False, "duration_s": 30.0}
+    out = tmp_path / "eval.json"
+    out.with_suffix(".partial.jsonl").write_text(json.dumps(row) + "\n")
+    assert main(["eval", "--tasks", "toy_storage", "--seeds", "0-0", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["tasks"]["toy_storage"]["score"] == 100.0 and result["rollouts"] == [row]
+    assert not out.with_suffix(".partial.jsonl").exists()

@@ -137,4 +137,5 @@ def test_base_preset_has_pi05_proportions(layout):
     prefix = sum(p.numel() for p in m.backbone.parameters())
     expert = sum(p.numel() for p in m.expert.parameters())
     assert prefix > 10 * expert and 3e6 < prefix + expert < 15e6
-    assert m.backbone.image.num_tokens == 576
+    assert m.backbone.image.num_tokens == 784                  # pi0.5: three 256-token views
+    assert cfg.vision_layers == 1.5 * cfg.depth                 # SigLIP 27 layers : Gemma 18
