@@ -48,7 +48,8 @@ TASK_COLUMNS = ["seed", "score", "milestones", "fell", "duration_s", "wall_time_
 
 
 def cmd_sim_task(args) -> int:
-    from .episodes import RolloutConfig, make_policy, parse_latency, rollout_worker
+    from .episodes import RolloutConfig, make_policy, rollout_worker
+    from .vla_policy import parse_latency
 
     seeds = parse_seeds(args.seeds) if args.seeds else [args.seed]
     latency = parse_latency(args.latency)
@@ -184,8 +185,9 @@ def cmd_collect(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from .episodes import evaluate, parse_latency
+    from .episodes import evaluate
     from .executor import resolve_backend
+    from .vla_policy import parse_latency
 
     tasks = _tasks_arg(args.tasks)
     seeds = parse_seeds(args.seeds) if "-" in args.seeds or "," in args.seeds else list(range(int(args.seeds)))

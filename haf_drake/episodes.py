@@ -33,16 +33,6 @@ class RolloutConfig:
     latency: str | float = "none"       # VLA chunks take effect after: none | measured | seconds
 
 
-def parse_latency(text: str | float) -> str | float:
-    """`none`, `measured` or a number of seconds."""
-    if isinstance(text, (int, float)) or text in ("none", "measured"):
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise ValueError(f"latency {text!r}: expected none, measured or seconds") from None
-
-
 def check_steer(policy: str, steer: str | None) -> None:
     if steer is None:
         return
@@ -192,9 +182,7 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
              finished: list[dict] | None = None) -> dict:
     """Score `policy` on each task and seed (the paper's normalized milestone score).
     `finished`: rollouts of an interrupted run of the same evaluation; their seeds are not rerun."""
-    make_policy(policy, 0)                      # a bad name fails here (VLA weights load in the workers)
-    if steer is not None:                       # a steer run for another VLA or robot fails here
-        make_policy(policy, 0, steer=steer)
+    make_policy(policy, 0, steer=steer)         # a bad name, or a steer run for another VLA, fails here
     configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot, steer=steer, latency=latency)
                for t in tasks for s in seeds]
     done = {(r["task"], r["seed"]): r for r in finished or [] if "error" not in r and r.get("policy") == policy
@@ -222,9 +210,8 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
                     "duration_s": mean_of(r.get("duration_s") for r in rs),
                     "jerk_rms": mean_of(r.get("jerk_rms") for r in rs)}
     average = float(np.mean([v["score"] for v in table.values()])) if table else 0.0
-    return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "tasks": table, "average_score": average,
-            "rollouts": rollouts}
-
+    return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "tasks": table,
+            "average_score": average, "rollouts": rollouts}
 
 
 def mean_of(values) -> float | None:

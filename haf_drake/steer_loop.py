@@ -32,37 +32,33 @@ ONLINE_CAPACITY = 20_000       # online transitions kept (about 1000 episodes of
 
 
 class SteeredVLAPolicy(ChunkedVLAPolicy):
-    """A ChunkedVLAPolicy whose every chunk is sampled from the agent's decoded noise; the
+    """A ChunkedVLAPolicy whose every chunk is sampled from the agent's decoded noise
+    (:class:`policies.steer.steering.SteeredPolicy`, the prefix encoded once per chunk); the
     decisions (features, latent) are kept for the replay buffer."""
 
     def __init__(self, run: str, agent, codec, *, deterministic: bool, seed: int = 0,
                  latency: str | float = "none", policy=None, kind: str | None = None):
         super().__init__(run, kind=kind, latency=latency, seed=seed, policy=policy)
-        import torch
-
         self.agent, self.codec, self.deterministic = agent, codec, deterministic
-        self.generator = torch.Generator().manual_seed(seed)
+        self.steering = None
 
     def reset(self, inst, layout, robot) -> None:
+        from policies.steer.steering import SteeredPolicy
+
         super().reset(inst, layout, robot)
+        if self.steering is None:
+            self.steering = SteeredPolicy(self.policy.model, self.agent, self.codec, num_steps=self.policy.num_steps)
+            self.steering.generator = self.policy.generator     # the VLA's own sampling noise
         self.features: list[np.ndarray] = []
         self.latents: list[np.ndarray] = []
 
-    def predict(self, obs) -> np.ndarray:
-        from policies.steer.steering import steer_features
-
-        lp = self.policy
-        batch = {"image": np.asarray(obs.image, np.uint8)[None],
-                 "state": lp.normalizer.normalize("state", np.asarray(obs.state, np.float32)[None]),
-                 "instruction": [obs.instruction]}
-        x = steer_features(lp.model, batch)
-        z = self.agent.act(x, self.deterministic)
-        noise = self.codec.decode(z, self.generator)
-        key = "noise" if lp.kind == "flow" else "stage3_noise"
-        chunk = lp.predict_chunk(obs.image, obs.state, obs.instruction, **{key: noise})
-        self.features.append(x[0].numpy())
-        self.latents.append(z[0].numpy())
-        return chunk
+    def predict(self, obs) -> tuple[np.ndarray, float]:
+        t0 = time.perf_counter()
+        out = self.steering.act(self.policy.observation(obs.image, obs.state, obs.instruction), self.deterministic)
+        chunk = self.policy.to_robot_units(out["actions"])
+        self.features.append(out["features"][0].numpy())
+        self.latents.append(out["z"][0].numpy())
+        return chunk, time.perf_counter() - t0
 
 
 def offline_episodes(dataset, normalizer, execute: int = 40):
@@ -147,7 +143,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
     from policies.steer.steering import (build_offline_buffer, feature_dim, freeze, load_steer_run,
                                          save_steer_run, steer_meta, vla_fingerprint)
 
-    from .episodes import mean_of
+    from .episodes import mean_of, success
     from .rollout import run_task_episode
     from .tasks import load_task
 
@@ -182,10 +178,10 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
         if not data.exists():
             raise FileNotFoundError(f"no demonstrations for {task} at {data} (run `haf-drake collect --task {task} "
                                     f"--episodes 10 --out {data}`, or pass --data)")
-        ds = DemoDataset(data, horizon=lp.horizon)
         held = json.loads((data / "meta" / "info.json").read_text()).get("haf_task")
         if held != task:
             raise ValueError(f"{data} holds demonstrations of {held!r}, not {task!r}")
+        ds = DemoDataset(data, horizon=lp.horizon)
         codec = _make_codec(method, lp.horizon, lp.layout.dim, k, fill)
         demos = list(offline_episodes(ds, lp.normalizer))
         offline, codec, _ = build_offline_buffer(vla, demos, codec, refine_iters=refine_iters)
@@ -225,11 +221,13 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
             t0 = time.perf_counter()
             res = run_task_episode(task, ep_seed, pol, ood=ood, robot=robot, duration=duration)
             s = res.summary
-            ok = s["score"] >= 100.0 - 1e-6 and not s["fell"]
+            ok = success(s)
             xs = np.asarray(pol.features, np.float32)
             zs = np.asarray(pol.latents, np.float32)
             sac = {}
             if len(zs):
+                # No image is rendered after the last chunk: its own features stand in for x'
+                # (what follows a success or a fall is cut by done; a timeout bootstraps from it).
                 tr = episode_transitions(np.concatenate([xs, xs[-1:]]), zs, ok, terminated=ok or s["fell"])
                 online.add_batch(tr["obs"], tr["action"], tr["reward"], tr["next_obs"], tr["done"])
                 for _ in range(len(zs)):

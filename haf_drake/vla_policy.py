@@ -19,6 +19,16 @@ from .rollout import Observation, TaskPolicy
 COMMAND_PERIOD = 0.05
 
 
+def parse_latency(text: str | float) -> str | float:
+    """`none`, `measured` or a number of seconds (a string from the command line, or a number)."""
+    if isinstance(text, (int, float)) or text in ("none", "measured"):
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"latency {text!r}: expected none, measured or seconds") from None
+
+
 def command_jerk(commands: np.ndarray, joint_channels: list[int], dt: float = COMMAND_PERIOD) -> dict:
     """Smoothness of an executed command stream (T, D): the third finite difference of its
     joint-target channels (rad/s^3), as RMS over time and channels and as the peak."""
@@ -36,9 +46,7 @@ class ChunkedVLAPolicy(TaskPolicy):
                  seed: int = 0, num_steps: int | None = None, policy=None):
         if execute < 1:
             raise ValueError(f"execute must be at least 1 command, got {execute}")
-        if not (latency in ("none", "measured") or isinstance(latency, (int, float))):
-            raise ValueError(f"latency {latency!r}: expected none, measured or seconds")
-        self.run, self.kind, self.execute, self.latency = run, kind, execute, latency
+        self.run, self.kind, self.execute, self.latency = run, kind, execute, parse_latency(latency)
         self.seed, self.num_steps = seed, num_steps
         self.policy = policy                      # a LoadedPolicy; loaded from `run` on reset if None
         self.latencies_s: list[float] = []
@@ -79,9 +87,9 @@ class ChunkedVLAPolicy(TaskPolicy):
 
     def act(self, obs: Observation) -> np.ndarray:
         if obs.tick % self.execute == 0 and obs.image is not None:
-            chunk = self.predict(obs)
-            self.latencies_s.append(self.policy.last_latency_s)
-            delay = self._delay_ticks(self.policy.last_latency_s)
+            chunk, latency_s = self.predict(obs)
+            self.latencies_s.append(latency_s)
+            delay = self._delay_ticks(latency_s)
             self.pending = (obs.tick + delay, chunk, delay)
         if self.pending is not None and obs.tick >= self.pending[0]:
             switch, chunk, start = self.pending
@@ -92,9 +100,10 @@ class ChunkedVLAPolicy(TaskPolicy):
         self.executed.append(self.hold.copy())
         return self.hold.copy()
 
-    def predict(self, obs: Observation) -> np.ndarray:
-        """A chunk (H, D) in robot units for this observation."""
-        return self.policy.predict_chunk(obs.image, obs.state, obs.instruction)
+    def predict(self, obs: Observation) -> tuple[np.ndarray, float]:
+        """A chunk (H, D) in robot units for this observation, and the seconds it took."""
+        chunk = self.policy.predict_chunk(obs.image, obs.state, obs.instruction)
+        return chunk, self.policy.last_latency_s
 
     def episode_stats(self) -> dict:
         """What a rollout reports about this policy: latency and command smoothness."""

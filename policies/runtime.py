@@ -44,15 +44,23 @@ class LoadedPolicy:
     def horizon(self) -> int:
         return self.model.horizon
 
+    def observation(self, image: np.ndarray, state: np.ndarray, instruction: str) -> dict:
+        """One raw observation as the model's input: a batch of one, state normalized."""
+        return {"image": np.asarray(image, dtype=np.uint8)[None],
+                "state": self.normalizer.normalize("state", np.asarray(state, np.float32)[None]),
+                "instruction": [instruction]}
+
+    def to_robot_units(self, actions: torch.Tensor) -> np.ndarray:
+        """The first chunk of a normalized (B, H, D) batch, in robot units (H, D)."""
+        return self.normalizer.unnormalize("actions", actions[0]).cpu().numpy()
+
     @torch.no_grad()
     def predict_chunk(self, image: np.ndarray, state: np.ndarray, instruction: str,
                       noise: torch.Tensor | None = None,
                       stage3_noise: torch.Tensor | None = None) -> np.ndarray:
         """One chunk (H, D) in raw units for a single observation."""
         t0 = time.perf_counter()
-        obs = {"image": np.asarray(image, dtype=np.uint8)[None],
-               "state": self.normalizer.normalize("state", np.asarray(state, np.float32)[None]),
-               "instruction": [instruction]}
+        obs = self.observation(image, state, instruction)
         kw = {"noise": noise, "generator": self.generator}
         if self.kind == "act":
             out = self.model.sample_actions(obs)
@@ -61,6 +69,6 @@ class LoadedPolicy:
         else:
             out = self.model.sample_actions(obs, stage3_noise=stage3_noise,
                                             num_steps=self.num_steps, **kw)
-        chunk = self.normalizer.unnormalize("actions", out[0]).cpu().numpy()
+        chunk = self.to_robot_units(out)
         self.last_latency_s = time.perf_counter() - t0
         return chunk
