@@ -185,28 +185,16 @@ def cmd_collect(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from .episodes import evaluate
+    from .episodes import evaluate_to
     from .executor import resolve_backend
     from .vla_policy import parse_latency
 
     tasks = _tasks_arg(args.tasks)
     seeds = parse_seeds(args.seeds) if "-" in args.seeds or "," in args.seeds else list(range(int(args.seeds)))
-    partial = Path(args.json).with_suffix(".partial.jsonl") if args.json else None
-    finished = []
-    if partial is not None and partial.exists():      # an interrupted run of this evaluation: resume it
-        finished = [json.loads(line) for line in partial.read_text().splitlines() if line.strip()]
-        print(f"resuming: {len(finished)} finished rollouts in {partial}")
-
-    def keep(_i, r):                 # finished rollouts survive an interrupted evaluation
-        if partial is not None:
-            partial.parent.mkdir(parents=True, exist_ok=True)
-            with partial.open("a") as f:
-                f.write(json.dumps({k: v for k, v in r.items() if k not in ("recording", "expert_events", "traceback")},
-                                   default=float) + "\n")
-
-    result = evaluate(args.policy, tasks, seeds, ood=args.ood, robot=args.robot, workers=args.workers,
-                      backend=resolve_backend(args), ray_address=args.ray_address, on_result=keep,
-                      steer=args.steer, latency=parse_latency(args.latency), finished=finished)
+    result = evaluate_to(args.json, args.policy, tasks, seeds, ood=args.ood, robot=args.robot,
+                         workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
+                         steer=args.steer, latency=parse_latency(args.latency),
+                         on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
     rows = [{"task": t, **v} for t, v in result["tasks"].items()]
     rows.append({"task": "average", "score": result["average_score"]})
     steered = f" steered by {args.steer}" if args.steer else ""
@@ -214,9 +202,6 @@ def cmd_eval(args) -> int:
                       "jerk_rms"],
                title=f"eval {args.policy}{steered}{' (ood)' if args.ood else ''}: normalized milestone score, "
                      f"{len(seeds)} seeds")
-    write_json(args.json, result)
-    if partial is not None and partial.exists():
-        partial.unlink()
     return 0
 
 
@@ -230,6 +215,23 @@ def cmd_steer(args) -> int:
                     refine_iters=args.refine_iters)
     print_table(summary, title=f"steer {args.method} on {args.task}{' (ood)' if args.ood else ''}")
     write_json(args.json, summary)
+    return 0
+
+
+def cmd_figure7(args) -> int:
+    """The paper's Figure 7 grid (resumable)."""
+    from .executor import resolve_backend
+    from .figure7 import METHOD_TITLES, run_figure7
+
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    result = run_figure7(args.vla, _tasks_arg(args.tasks), args.out, methods=methods, seeds=parse_seeds(args.seeds),
+                         episodes=args.episodes, bc_steps=args.bc_steps, utd=args.utd, duration=args.duration,
+                         data_root=args.data_root, workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address)
+    rows = [{**r, "method": METHOD_TITLES[r["method"]], "setting": "OOD" if r["ood"] else "ID",
+             "successes": f"{r['success']}/{r['rollouts']}"} for r in result["cells"]]
+    print_rows(rows, ["backbone", "task", "setting", "method", "successes", "score", "falls", "online_episodes",
+                      "jerk_rms"], title=f"Figure 7: successes out of {len(result['seeds'])} rollouts "
+                                         f"(table: {args.out}/figure7.md, bars: {args.out}/figure7.png)")
     return 0
 
 
@@ -416,6 +418,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
     p.add_argument("--json", metavar="PATH", help="write the run summary to PATH")
     p.set_defaults(func=cmd_steer)
+
+    p = sub.add_parser("figure7", help="the paper's Figure 7: base / DSRL / Noise BC / HAF-Steer, ID and OOD",
+                       description="For each frozen VLA, task, setting (in distribution and the shifted "
+                                   "destination) and method: a `steer` run (none for the base model), then an "
+                                   "evaluation on held-out seeds. Resumable: rerun the same command. Writes "
+                                   "OUT/figure7.json, OUT/figure7.md and OUT/figure7.png.")
+    p.add_argument("--vla", nargs="+", required=True, help="frozen VLAs as flow:RUN and/or haf:RUN")
+    p.add_argument("--tasks", default="toy_storage,basket_transfer",
+                   help="comma separated task names; default: toy_storage,basket_transfer (the paper's)")
+    p.add_argument("--methods", default="base,dsrl,noise-bc,haf-steer",
+                   help="comma separated, of base, dsrl, noise-bc, haf-steer; default: all four")
+    p.add_argument("--seeds", default="100-109", help="evaluation seeds; default: 100-109 (10 held-out rollouts)")
+    p.add_argument("--episodes", type=int, default=20, help="online episodes per DSRL / HAF-Steer cell; default: 20")
+    p.add_argument("--bc-steps", type=int, default=2000, help="behaviour-cloning steps; default: 2000")
+    p.add_argument("--utd", type=int, default=20, help="SAC updates per new transition; default: 20")
+    p.add_argument("--duration", type=float,
+                   help="time limit (s) of online episodes and evaluation rollouts; default: the task's")
+    p.add_argument("--data-root", default="data", help="demonstrations of task T are in DATA_ROOT/T; default: data")
+    p.add_argument("--out", default="results/figure7", help="grid folder; default: results/figure7")
+    add_executor_args(p)
+    p.set_defaults(func=cmd_figure7)
 
     p = sub.add_parser("demo", help="the upper-body demo, recorded to a Meshcat replay",
                        description="Run the upper_body scenario and write a standalone Meshcat replay.")

@@ -73,7 +73,8 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer)
     result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
                               duration=cfg.duration, record_html=cfg.record_html)
-    out = dict(result.summary, policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency)
+    out = dict(result.summary, policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency,
+               time_limit_s=cfg.duration)
     if hasattr(policy, "episode_stats"):
         out.update(policy.episode_stats())
     events = getattr(policy, "events", None)
@@ -179,14 +180,16 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
 def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = False, robot: str = "talos",
              workers: int = 1, backend: str = "serial", ray_address: str | None = None, progress: bool = True,
              on_result=None, steer: str | None = None, latency: str | float = "none",
-             finished: list[dict] | None = None) -> dict:
+             finished: list[dict] | None = None, duration: float | None = None) -> dict:
     """Score `policy` on each task and seed (the paper's normalized milestone score).
-    `finished`: rollouts of an interrupted run of the same evaluation; their seeds are not rerun."""
+    `finished`: rollouts of an interrupted run of the same evaluation; their seeds are not rerun.
+    `duration`: episode time limit (s); default: each task's."""
     make_policy(policy, 0, steer=steer)         # a bad name, or a steer run for another VLA, fails here
-    configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot, steer=steer, latency=latency)
-               for t in tasks for s in seeds]
+    configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot, steer=steer, latency=latency,
+                             duration=duration) for t in tasks for s in seeds]
     done = {(r["task"], r["seed"]): r for r in finished or [] if "error" not in r and r.get("policy") == policy
-            and r.get("ood") == ood and r.get("steer") == steer and r.get("latency", "none") == latency}
+            and r.get("ood") == ood and r.get("steer") == steer and r.get("latency", "none") == latency
+            and r.get("time_limit_s") == duration}
     todo = [c for c in configs if (c.task, c.seed) not in done]
     results = dict(zip(todo, run_map(rollout_worker, todo, backend=backend, workers=workers, ray_address=ray_address,
                                      progress=progress, desc=f"eval {policy}", on_result=on_result)))
@@ -212,6 +215,33 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
     average = float(np.mean([v["score"] for v in table.values()])) if table else 0.0
     return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "tasks": table,
             "average_score": average, "rollouts": rollouts}
+
+
+def evaluate_to(json_path: str | Path | None, policy: str, tasks: list[str], seeds: list[int], *,
+                on_resume=None, **kw) -> dict:
+    """`evaluate`, keeping each finished rollout in ``JSON.partial.jsonl`` so that an interrupted
+    evaluation resumes where it stopped; writes the result to `json_path` (and drops the partial)."""
+    from .report import write_json
+
+    partial = Path(json_path).with_suffix(".partial.jsonl") if json_path else None
+    finished = []
+    if partial is not None and partial.exists():
+        finished = [json.loads(line) for line in partial.read_text().splitlines() if line.strip()]
+        if on_resume is not None:
+            on_resume(len(finished), partial)
+
+    def keep(_i, r):
+        if partial is not None:
+            partial.parent.mkdir(parents=True, exist_ok=True)
+            with partial.open("a") as f:
+                f.write(json.dumps({k: v for k, v in r.items() if k not in ("recording", "expert_events", "traceback")},
+                                   default=float) + "\n")
+
+    result = evaluate(policy, tasks, seeds, on_result=keep, finished=finished, **kw)
+    write_json(json_path, result)
+    if partial is not None and partial.exists():
+        partial.unlink()
+    return result
 
 
 def mean_of(values) -> float | None:

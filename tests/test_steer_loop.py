@@ -93,3 +93,36 @@ def test_steer_run_for_another_vla_or_task_data_is_refused(toys, tmp_path, capsy
     for message, argv in refused.items():
         assert main(argv) == 2
         assert message in capsys.readouterr().err
+
+
+def test_figure7_grid_runs_every_cell_and_resumes(toys, tmp_path, capsys):
+    """Base / Noise BC / HAF-Steer, ID and OOD, one held-out seed each: every cell is steered and
+    evaluated; a rerun redoes nothing; the table and the bars are written."""
+    root, data, run = toys
+    data_root = tmp_path / "data"
+    data_root.mkdir()
+    (data_root / "toy_storage").symlink_to(data)
+    out = tmp_path / "fig7"
+    argv = ["figure7", "--vla", f"flow:{run}", "--tasks", "toy_storage", "--methods", "base,noise-bc,haf-steer",
+            "--seeds", "100", "--episodes", "1", "--duration", "2.2", "--bc-steps", "3", "--utd", "1",
+            "--data-root", str(data_root), "--out", str(out)]
+    assert main(argv) == 0
+    result = json.loads((out / "figure7.json").read_text())
+    cells = {(c["ood"], c["method"]): c for c in result["cells"]}
+    assert set(cells) == {(o, m) for o in (False, True) for m in ("base", "noise-bc", "haf-steer")}
+    assert all(c["rollouts"] == 1 and c["jerk_rms"] is not None for c in cells.values())
+    assert cells[(True, "haf-steer")]["online_episodes"] == 1 and cells[(True, "noise-bc")]["online_episodes"] == 0
+    ood_eval = json.loads((out / "eval" / f"flow-{run.name}" / "toy_storage-ood" / "haf-steer.json").read_text())
+    assert ood_eval["ood"] and ood_eval["rollouts"][0]["time_limit_s"] == 2.2
+    steer_meta = json.loads((out / "steer" / f"flow-{run.name}" / "toy_storage-ood" / "haf-steer" / "steer.json")
+                            .read_text())
+    assert steer_meta["ood"] is True
+    table = (out / "figure7.md").read_text()
+    assert "| Base model | Noise BC | HAF-Steer |" in table and "OOD" in table
+    assert (out / "figure7.png").stat().st_size > 1000
+    stamps = {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.json")}
+    assert len(stamps) == 6
+    assert main(argv) == 0                                            # resumed: nothing reruns
+    assert {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.json")} == stamps
+    assert main(["figure7", "--vla", f"act:{run}", "--out", str(out)]) == 2
+    assert "expected flow:RUN or haf:RUN" in capsys.readouterr().err

@@ -1,0 +1,169 @@
+"""The paper's Figure 7: base VLA, DSRL, Noise BC and HAF-Steer, in and out of distribution.
+
+One cell per backbone x task x (ID, OOD) x method. A cell is a `haf-drake steer` run (none for
+the base model) followed by an evaluation on held-out seeds. Steering and evaluation both
+resume, so rerunning an interrupted grid only runs what is missing. Results go to
+``OUT/figure7.json``, ``OUT/figure7.md`` (the table) and ``OUT/figure7.png`` (the bars).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from .report import write_json
+
+METHODS = ("base", "dsrl", "noise-bc", "haf-steer")
+METHOD_TITLES = {"base": "Base model", "dsrl": "DSRL", "noise-bc": "Noise BC", "haf-steer": "HAF-Steer"}
+BACKBONE_TITLES = {"flow": "single-stage flow (pi0.5-like)", "haf": "HAF-VLA"}
+DEFAULT_SEEDS = tuple(range(100, 110))
+
+
+@dataclass(frozen=True)
+class Cell:
+    vla: str            # KIND:RUN, the frozen VLA
+    task: str
+    ood: bool
+    method: str
+
+    @property
+    def kind(self) -> str:
+        return self.vla.partition(":")[0]
+
+    @property
+    def run(self) -> str:
+        return self.vla.partition(":")[2]
+
+    @property
+    def backbone(self) -> str:
+        return f"{self.kind}-{Path(self.run).name}"
+
+    @property
+    def slug(self) -> str:
+        return f"{self.backbone}/{self.task}{'-ood' if self.ood else ''}/{self.method}"
+
+
+def grid(vlas: list[str], tasks: list[str], methods=METHODS, conditions=(False, True)) -> list[Cell]:
+    for m in methods:
+        if m not in METHODS:
+            raise ValueError(f"unknown method {m!r}; valid: {', '.join(METHODS)}")
+    for v in vlas:
+        kind, sep, run = v.partition(":")
+        if not sep or kind not in BACKBONE_TITLES or not run:
+            raise ValueError(f"--vla {v!r}: expected flow:RUN or haf:RUN")
+        if not Path(run).exists():
+            raise FileNotFoundError(f"--vla {v}: no run folder or checkpoint at {run}")
+    return [Cell(v, t, ood, m) for v in vlas for t in tasks for ood in conditions for m in methods]
+
+
+def _evaluation(path: Path, seeds: list[int]) -> dict | None:
+    """A finished evaluation of the same seeds at `path`, or None."""
+    if not path.exists():
+        return None
+    result = json.loads(path.read_text())
+    return result if result.get("seeds") == list(seeds) else None
+
+
+def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps: int, utd: int,
+             duration: float | None, data_root: Path, workers: int, backend: str, ray_address: str | None,
+             progress: bool) -> dict:
+    """Steer (if the method does) and evaluate one cell; both resume."""
+    from .episodes import evaluate_to
+    from .steer_loop import steer
+
+    eval_json = out / "eval" / f"{cell.slug}.json"
+    steer_dir = None if cell.method == "base" else out / "steer" / cell.slug
+    result = _evaluation(eval_json, seeds)
+    summary: dict = {}
+    if steer_dir is not None:
+        summary = steer(cell.run, cell.method, cell.task, steer_dir, data=data_root / cell.task, ood=cell.ood,
+                        episodes=episodes, bc_steps=bc_steps, utd=utd, duration=duration, progress=progress)
+    if result is None:
+        result = evaluate_to(eval_json, cell.vla, [cell.task], list(seeds), ood=cell.ood, workers=workers,
+                             backend=backend, ray_address=ray_address, progress=progress, duration=duration,
+                             steer=None if steer_dir is None else str(steer_dir))
+    row = result["tasks"][cell.task]
+    return {"backbone": cell.backbone, "kind": cell.kind, "task": cell.task, "ood": cell.ood,
+            "method": cell.method, "success": row["success"], "rollouts": row["rollouts"],
+            "score": row["score"], "falls": row["falls"], "jerk_rms": row["jerk_rms"],
+            "online_episodes": summary.get("online_episodes", 0),
+            "online_successes": summary.get("online_successes", 0),
+            "online_falls": summary.get("online_falls", 0), "eval": str(eval_json),
+            "steer": None if steer_dir is None else str(steer_dir)}
+
+
+def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=METHODS,
+                seeds=DEFAULT_SEEDS, episodes: int = 20, bc_steps: int = 2000, utd: int = 20,
+                duration: float | None = None, data_root: str | Path = "data", workers: int = 1,
+                backend: str = "serial", ray_address: str | None = None, progress: bool = True) -> dict:
+    """Every cell of the grid (resuming finished work), then the JSON, table and plot.
+    `duration` limits online episodes and evaluation rollouts alike; demonstrations of task T
+    are read from ``data_root/T``."""
+    from tqdm import tqdm
+
+    from .tasks import load_task
+
+    for t in tasks:
+        load_task(t)
+    out = Path(out)
+    cells = grid(vlas, tasks, methods)
+    rows = []
+    for cell in tqdm(cells, desc="figure 7", disable=not progress):
+        rows.append(run_cell(cell, out, seeds=list(seeds), episodes=episodes, bc_steps=bc_steps, utd=utd,
+                             duration=duration, data_root=Path(data_root), workers=workers, backend=backend,
+                             ray_address=ray_address, progress=progress))
+        write_json(out / "figure7.json", _result(rows, seeds, episodes))   # a partial grid is kept
+    result = _result(rows, seeds, episodes)
+    (out / "figure7.md").write_text(markdown_table(rows))
+    plot(rows, out / "figure7.png")
+    return result
+
+
+def _result(rows: list[dict], seeds, episodes: int) -> dict:
+    return {"seeds": list(seeds), "online_episodes_planned": episodes, "cells": rows}
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """Successes out of the rollouts per (backbone, task, condition) x method, with jerk."""
+    methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
+    head = ["backbone", "task", "setting", *(METHOD_TITLES[m] for m in methods), "online episodes",
+            "jerk RMS (rad/s^3), same order"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    groups: dict[tuple, dict[str, dict]] = {}
+    for r in rows:
+        groups.setdefault((r["backbone"], r["task"], r["ood"]), {})[r["method"]] = r
+    for (backbone, task, ood), by in groups.items():
+        cells = [f"{by[m]['success']}/{by[m]['rollouts']}" if m in by else "-" for m in methods]
+        online = max((by[m]["online_episodes"] for m in by), default=0)
+        jerk = " / ".join(f"{by[m]['jerk_rms']:.0f}" if m in by and by[m]["jerk_rms"] is not None else "-"
+                          for m in methods)
+        lines.append("| " + " | ".join([backbone, task, "OOD" if ood else "ID", *cells, str(online), jerk]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    """Grouped bars: successes per method, one group per backbone x task x setting."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
+    groups = list(dict.fromkeys((r["backbone"], r["task"], r["ood"]) for r in rows))
+    x = np.arange(len(groups))
+    w = 0.8 / max(1, len(methods))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.6 * len(groups)), 3.6))
+    for i, m in enumerate(methods):
+        ys = [next((r["success"] for r in rows if (r["backbone"], r["task"], r["ood"]) == g and r["method"] == m), 0)
+              for g in groups]
+        ax.bar(x + (i - (len(methods) - 1) / 2) * w, ys, w, label=METHOD_TITLES[m])
+    ax.set_xticks(x, [f"{b}\n{t}\n{'OOD' if o else 'ID'}" for b, t, o in groups], fontsize=7)
+    top = max((r["rollouts"] for r in rows), default=10)
+    ax.set_ylim(0, top)
+    ax.set_ylabel(f"successes / {top}")
+    ax.legend(fontsize=7, ncol=len(methods))
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
