@@ -160,9 +160,9 @@ def plot(rows: list[dict], path: Path) -> None:
         ax.bar(x + (i - (len(methods) - 1) / 2) * w, ys, w, label=METHOD_TITLES[m])
     ax.set_xticks(x, [f"{b}\n{t}\n{'OOD' if o else 'ID'}" for b, t, o in groups], fontsize=7)
     top = max((r["rollouts"] for r in rows), default=10)
-    ax.set_ylim(0, top)
+    ax.set_ylim(0, 1.25 * top)          # headroom for the legend
     ax.set_ylabel(f"successes / {top}")
-    ax.legend(fontsize=7, ncol=len(methods))
+    ax.legend(fontsize=7, ncol=len(methods), loc="upper center")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
