@@ -199,7 +199,7 @@ def cmd_eval(args) -> int:
     rows.append({"task": "average", "score": result["average_score"]})
     steered = f" steered by {args.steer}" if args.steer else ""
     print_rows(rows, ["task", "score", "success", "rollouts", "falls", "errors", "milestone_rates", "duration_s",
-                      "jerk_rms"],
+                      "closest_grasp_m", "jerk_rms"],
                title=f"eval {args.policy}{steered}{' (ood)' if args.ood else ''}: normalized milestone score, "
                      f"{len(seeds)} seeds")
     return 0

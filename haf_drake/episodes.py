@@ -211,6 +211,7 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
                     "milestone_rates": [float(np.mean([bool(r.get("milestones", [0, 0, 0])[k]) for r in rs]))
                                         for k in range(3)],
                     "duration_s": mean_of(r.get("duration_s") for r in rs),
+                    "closest_grasp_m": mean_of(r.get("closest_grasp_m") for r in rs),
                     "jerk_rms": mean_of(r.get("jerk_rms") for r in rs)}
     average = float(np.mean([v["score"] for v in table.values()])) if table else 0.0
     return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "tasks": table,

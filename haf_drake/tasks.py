@@ -189,6 +189,9 @@ class Scorer:
         self.z0: dict[str, float] | None = None
         self.first_item: str | None = None
         self._checks = getattr(self, f"_{inst.spec.name}")
+        target = self.target.get("item") or (self.target.get("items") or [None])[0]
+        self.reach_item: str | None = target
+        self.closest_grasp_m = float("inf")     # closest any hand came to the target item
 
     @property
     def score(self) -> float:
@@ -201,6 +204,10 @@ class Scorer:
     def update(self, s: SceneState) -> None:
         if self.z0 is None:
             self.z0 = {k: float(np.mean([X.translation()[2] for X in v])) for k, v in s.objects.items()}
+        if self.reach_item in s.objects:
+            pts = self._grasp_points(s, self.reach_item)
+            d = min(np.linalg.norm(p - g) for p in pts for g in s.grasp_points.values())
+            self.closest_grasp_m = min(self.closest_grasp_m, float(d))
         k = sum(self.achieved)
         while k < 3 and self._checks(k, s):
             self.achieved[k], self.times[k] = True, s.t
@@ -304,4 +311,5 @@ class Scorer:
 
     def summary(self) -> dict:
         return {"score": self.score, "milestones": list(self.achieved),
-                "milestone_times_s": list(self.times)}
+                "milestone_times_s": list(self.times),
+                "closest_grasp_m": self.closest_grasp_m if np.isfinite(self.closest_grasp_m) else None}

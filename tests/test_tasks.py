@@ -259,3 +259,16 @@ def test_start_state_scores_nothing(task):
     for _ in range(3):
         scorer.update(s.state())
     assert scorer.achieved == [False, False, False] and scorer.score == 0.0
+
+
+def test_closest_grasp_tracks_the_nearest_hand_to_the_target():
+    s = States("basket_transfer")
+    scorer = Scorer(s.inst)
+    scorer.update(s.state())
+    far = scorer.summary()["closest_grasp_m"]
+    assert far > 0.5                                                   # hands parked far away
+    s.hands["right"] = s.grasp("basket", "right") + np.array([0.0, 0.03, 0.04])
+    scorer.update(s.state())
+    s.let_go()
+    scorer.update(s.state())                                           # the minimum is kept
+    assert scorer.summary()["closest_grasp_m"] == pytest.approx(0.05, abs=1e-9)
