@@ -7,6 +7,7 @@ worker (`rollout_worker`), so the same code runs serially, in a process pool or 
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -133,6 +134,7 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     from .tasks import load_task
 
     load_task(task)                                    # unknown task: the valid ones are listed
+    t0 = time.perf_counter()
     out = Path(out)
     writer = _writer(out, task, robot)                 # refuses a folder of another task or robot
     attempted = _attempted(out)
@@ -172,7 +174,8 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     rows = list(attempted.values())
     return {"task": task, "out": str(out), "kept": len(kept), "requested": episodes, "attempted": len(rows),
             "success_rate": float(np.mean([r["score"] >= 100 for r in rows])) if rows else None,
-            "wall_time_s": float(sum(r["wall_time_s"] for r in rows)) if rows else 0.0}
+            "wall_time_s": time.perf_counter() - t0,                  # this call, all workers together
+            "rollout_time_s": float(sum(r["wall_time_s"] for r in rows)) if rows else 0.0}  # every attempt, summed
 
 
 # ---------------------------------------------------------------- evaluation
