@@ -235,6 +235,11 @@ def cmd_figure7(args) -> int:
     return 0
 
 
+def _sac_args(p) -> None:
+    p.add_argument("--bc-steps", type=int, default=2000, help="behaviour-cloning steps (eq. 7); default: 2000")
+    p.add_argument("--utd", type=int, default=20, help="SAC updates per new transition; default: 20")
+
+
 def _vla_args(p) -> None:
     p.add_argument("--steer", metavar="STEER_RUN", help="haf:RUN / flow:RUN: steer the VLA with this `haf-drake steer` run")
     p.add_argument("--latency", default="none",
@@ -404,8 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=20, help="online episodes (noise-bc: none); default: 20")
     p.add_argument("--out", required=True, help="steer run folder (resumed if it holds a run)")
     p.add_argument("--data", help="demonstrations of the task; default: data/TASK")
-    p.add_argument("--bc-steps", type=int, default=2000, help="behaviour-cloning steps (eq. 7); default: 2000")
-    p.add_argument("--utd", type=int, default=20, help="SAC updates per new transition; default: 20")
+    _sac_args(p)
     p.add_argument("--k", type=int, default=8, help="kept DCT coefficients; default: 8 (the paper)")
     p.add_argument("--fill", default="zero", choices=["zero", "noise"],
                    help="dropped DCT coefficients on decoding: zeros (the paper) or fresh noise; default: zero")
@@ -431,8 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma separated, of base, dsrl, noise-bc, haf-steer; default: all four")
     p.add_argument("--seeds", default="100-109", help="evaluation seeds; default: 100-109 (10 held-out rollouts)")
     p.add_argument("--episodes", type=int, default=20, help="online episodes per DSRL / HAF-Steer cell; default: 20")
-    p.add_argument("--bc-steps", type=int, default=2000, help="behaviour-cloning steps; default: 2000")
-    p.add_argument("--utd", type=int, default=20, help="SAC updates per new transition; default: 20")
+    _sac_args(p)
     p.add_argument("--duration", type=float,
                    help="time limit (s) of online episodes and evaluation rollouts; default: the task's")
     p.add_argument("--data-root", default="data", help="demonstrations of task T are in DATA_ROOT/T; default: data")

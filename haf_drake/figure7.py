@@ -16,7 +16,7 @@ from .report import write_json
 
 METHODS = ("base", "dsrl", "noise-bc", "haf-steer")
 METHOD_TITLES = {"base": "Base model", "dsrl": "DSRL", "noise-bc": "Noise BC", "haf-steer": "HAF-Steer"}
-BACKBONE_TITLES = {"flow": "single-stage flow (pi0.5-like)", "haf": "HAF-VLA"}
+STEERABLE_KINDS = ("flow", "haf")     # the VLAs whose noise can be steered
 DEFAULT_SEEDS = tuple(range(100, 110))
 
 
@@ -50,7 +50,7 @@ def grid(vlas: list[str], tasks: list[str], methods=METHODS, conditions=(False, 
             raise ValueError(f"unknown method {m!r}; valid: {', '.join(METHODS)}")
     for v in vlas:
         kind, sep, run = v.partition(":")
-        if not sep or kind not in BACKBONE_TITLES or not run:
+        if not sep or kind not in STEERABLE_KINDS or not run:
             raise ValueError(f"--vla {v!r}: expected flow:RUN or haf:RUN")
         if not Path(run).exists():
             raise FileNotFoundError(f"--vla {v}: no run folder or checkpoint at {run}")

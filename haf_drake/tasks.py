@@ -189,8 +189,7 @@ class Scorer:
         self.z0: dict[str, float] | None = None
         self.first_item: str | None = None
         self._checks = getattr(self, f"_{inst.spec.name}")
-        target = self.target.get("item") or (self.target.get("items") or [None])[0]
-        self.reach_item: str | None = target
+        self.reach_item: str | None = self.target.get("item") or (self.target.get("items") or [None])[0]
         self.closest_grasp_m = float("inf")     # closest any hand came to the target item
 
     @property
