@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .report import write_json
+from .steer_loop import ONLINE_METHODS
 
 METHODS = ("base", "dsrl", "noise-bc", "haf-steer")
 METHOD_TITLES = {"base": "Base model", "dsrl": "DSRL", "noise-bc": "Noise BC", "haf-steer": "HAF-Steer"}
@@ -70,13 +71,15 @@ def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps
              progress: bool) -> dict:
     """Steer (if the method does) and evaluate one cell; both resume."""
     from .episodes import evaluate_to
-    from .steer_loop import steer
+    from .steer_loop import steer, steer_summary
 
     eval_json = out / "eval" / f"{cell.slug}.json"
     steer_dir = None if cell.method == "base" else out / "steer" / cell.slug
     result = _evaluation(eval_json, seeds)
     summary: dict = {}
-    if steer_dir is not None:
+    if steer_dir is not None and result is not None:      # finished: its weights need not be here
+        summary = steer_summary(steer_dir)
+    elif steer_dir is not None:
         summary = steer(cell.run, cell.method, cell.task, steer_dir, data=data_root / cell.task, ood=cell.ood,
                         episodes=episodes, bc_steps=bc_steps, utd=utd, duration=duration, progress=progress)
     if result is None:
@@ -87,9 +90,12 @@ def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps
     return {"backbone": cell.backbone, "kind": cell.kind, "task": cell.task, "ood": cell.ood,
             "method": cell.method, "success": row["success"], "rollouts": row["rollouts"],
             "score": row["score"], "falls": row["falls"], "jerk_rms": row["jerk_rms"],
+            "milestones": [round(rate * row["rollouts"]) for rate in row["milestone_rates"]],
+            "closest_grasp_m": row.get("closest_grasp_m"),
             "online_episodes": summary.get("online_episodes", 0),
             "online_successes": summary.get("online_successes", 0),
-            "online_falls": summary.get("online_falls", 0), "eval": str(eval_json),
+            "online_falls": summary.get("online_falls", 0),
+            "online_jerk_rms": summary.get("jerk_rms_mean"), "eval": str(eval_json),
             "steer": None if steer_dir is None else str(steer_dir)}
 
 
@@ -125,21 +131,41 @@ def _result(rows: list[dict], seeds, episodes: int) -> dict:
 
 
 def markdown_table(rows: list[dict]) -> str:
-    """Successes out of the rollouts per (backbone, task, condition) x method, with jerk."""
+    """Successes out of the rollouts per (backbone, task, condition) x method, with the online
+    episodes (and their falls) and jerk; then the milestones reached and the mean score."""
     methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
-    head = ["backbone", "task", "setting", *(METHOD_TITLES[m] for m in methods), "online episodes",
-            "jerk RMS (rad/s^3), same order"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    online = [m for m in methods if m in ONLINE_METHODS]
+    titles = [METHOD_TITLES[m] for m in methods]
     groups: dict[tuple, dict[str, dict]] = {}
     for r in rows:
         groups.setdefault((r["backbone"], r["task"], r["ood"]), {})[r["method"]] = r
-    for (backbone, task, ood), by in groups.items():
-        cells = [f"{by[m]['success']}/{by[m]['rollouts']}" if m in by else "-" for m in methods]
-        online = max((by[m]["online_episodes"] for m in by), default=0)
-        jerk = " / ".join(f"{by[m]['jerk_rms']:.0f}" if m in by and by[m]["jerk_rms"] is not None else "-"
-                          for m in methods)
-        lines.append("| " + " | ".join([backbone, task, "OOD" if ood else "ID", *cells, str(online), jerk]) + " |")
-    return "\n".join(lines) + "\n"
+
+    def table(head: list[str], cell) -> list[str]:
+        lines = ["| " + " | ".join(["backbone", "task", "setting", *head]) + " |", "|" + "---|" * (3 + len(head))]
+        for (backbone, task, ood), by in groups.items():
+            lines.append("| " + " | ".join([backbone, task, "OOD" if ood else "ID", *cell(by)]) + " |")
+        return lines
+
+    def same_order(by, fmt, ms=methods) -> str:
+        return " / ".join(fmt(by[m]) if m in by else "-" for m in ms)
+
+    online_head = [f"online episodes (falls; jerk RMS), {' / '.join(METHOD_TITLES[m] for m in online)}"] if online else []
+    successes = table(
+        [*titles, *online_head, "jerk RMS (rad/s^3), same order as the methods"],
+        lambda by: [*(f"{by[m]['success']}/{by[m]['rollouts']}" if m in by else "-" for m in methods),
+                    *([same_order(by, _online, online)] if online else []),
+                    same_order(by, lambda r: "-" if r["jerk_rms"] is None else f"{r['jerk_rms']:.0f}")])
+    progress = table(
+        [f"{t}: score, milestones 1/2/3" for t in titles],
+        lambda by: [f"{by[m]['score']:.1f}, {'/'.join(str(n) for n in by[m].get('milestones', []))}"
+                    if m in by else "-" for m in methods])
+    return "\n".join([*successes, "", "Milestones reached (of the rollouts) and the mean score (0-100):", "",
+                      *progress]) + "\n"
+
+
+def _online(row: dict) -> str:
+    jerk = row.get("online_jerk_rms")
+    return f"{row['online_episodes']} ({row['online_falls']}; {'-' if jerk is None else f'{jerk:.0f}'})"
 
 
 def plot(rows: list[dict], path: Path) -> None:

@@ -26,6 +26,7 @@ import numpy as np
 from .vla_policy import ChunkedVLAPolicy
 
 METHODS = ("haf-steer", "dsrl", "noise-bc")
+ONLINE_METHODS = ("haf-steer", "dsrl")          # the methods that run online episodes after BC
 STATE_FILE, EPISODES_FILE = "online_state.pt", "episodes.jsonl"
 ONLINE_SEED0 = 1000            # online episodes use seeds 1000, 1001, ... (evaluation: 0-999)
 ONLINE_CAPACITY = 20_000       # online transitions kept (about 1000 episodes of 20 chunks)
@@ -143,7 +144,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
     from policies.steer.steering import (build_offline_buffer, feature_dim, freeze, load_steer_run,
                                          save_steer_run, steer_meta, vla_fingerprint)
 
-    from .episodes import mean_of, success
+    from .episodes import success
     from .rollout import run_task_episode
     from .tasks import load_task
 
@@ -157,7 +158,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
     fingerprint = vla_fingerprint(vla)
     out = Path(out)
     expect = {"method": method, "task": task, "ood": ood, "vla_fingerprint": fingerprint}
-    online_episodes = 0 if method == "noise-bc" else episodes
+    online_episodes = episodes if method in ONLINE_METHODS else 0
 
     data = Path(data) if data else Path("data") / task
     resumed = (out / STATE_FILE).exists() and not restart
@@ -251,11 +252,26 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
         bar.close()
         if writer is not None:
             writer.close()
-    return {"method": method, "task": task, "ood": ood, "vla_run": str(vla_run), "out": str(out),
-            "online_episodes": len(done_eps), "online_successes": int(sum(r["success"] for r in done_eps)),
-            "online_falls": int(sum(r["fell"] for r in done_eps)), "updates": agent.updates,
-            "offline_transitions": len(offline), "bc_loss": bc_loss, "round_trip": round_trip,
-            "jerk_rms_mean": mean_of([r.get("jerk_rms") for r in done_eps])}
+    return steer_summary(out)
+
+
+def steer_summary(out: str | Path) -> dict:
+    """The summary of a steering run, read from its ``steer.json`` and ``episodes.jsonl``
+    (so that a finished run can be reported without its weights or replay state)."""
+    from policies.steer.steering import STEER_META
+
+    from .episodes import mean_of
+
+    out = Path(out)
+    meta = json.loads((out / STEER_META).read_text())
+    done = [json.loads(line) for line in (out / EPISODES_FILE).read_text().splitlines() if line.strip()]
+    return {**{k: meta[k] for k in ("method", "task", "ood", "vla_run", "offline_transitions", "bc_loss",
+                                    "round_trip")},
+            "out": str(out), "online_episodes": len(done),
+            "online_successes": int(sum(r["success"] for r in done)),
+            "online_falls": int(sum(r["fell"] for r in done)),
+            "updates": done[-1]["updates"] if done else 0,
+            "jerk_rms_mean": mean_of([r.get("jerk_rms") for r in done])}
 
 
 def _buffer_state(buf) -> dict:

@@ -119,10 +119,16 @@ def test_figure7_grid_runs_every_cell_and_resumes(toys, tmp_path, capsys):
     assert steer_meta["ood"] is True
     table = (out / "figure7.md").read_text()
     assert "| Base model | Noise BC | HAF-Steer |" in table and "OOD" in table
+    assert "| HAF-Steer: score, milestones 1/2/3 |" in table and all(len(c["milestones"]) == 3 for c in cells.values())
     assert (out / "figure7.png").stat().st_size > 1000
     stamps = {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.json")}
     assert len(stamps) == 6
+    for heavy in ("agent.safetensors", "online_state.pt"):           # a clone has only the small files
+        for p in (out / "steer").rglob(heavy):
+            p.unlink()
     assert main(argv) == 0                                            # resumed: nothing reruns
     assert {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.json")} == stamps
+    again = {(c["ood"], c["method"]): c for c in json.loads((out / "figure7.json").read_text())["cells"]}
+    assert again == cells
     assert main(["figure7", "--vla", f"act:{run}", "--out", str(out)]) == 2
     assert "expected flow:RUN or haf:RUN" in capsys.readouterr().err
