@@ -44,6 +44,10 @@ def test_online_steering_resumes_and_keeps_the_vla_frozen(toys, capsys):
     assert rows[0]["updates"] == 2 * 2 and rows[0]["jerk_rms"] is not None and np.isfinite(rows[0]["jerk_rms"])
     summary = json.loads((root / "hs.json").read_text())
     assert summary["offline_transitions"] == 2                      # decisions at frames 0 and 40 of 50
+    trip = summary["round_trip"]                                     # both inverses of the truncation, compared
+    assert set(trip["fills"]) == {"demonstrated", "zero", "noise"} and 0 < trip["energy_kept"] <= 1
+    assert trip["fills"]["zero"]["relative"] == pytest.approx(trip["codec_relative"], rel=1e-5)
+    assert trip["fills"]["noise"]["relative"] != trip["fills"]["zero"]["relative"]
     # Resume: the finished episode is kept, one more runs (its own seed).
     args[args.index("--episodes") + 1] = "2"
     assert main(args) == 0
