@@ -226,7 +226,10 @@ def cmd_figure7(args) -> int:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     result = run_figure7(args.vla, _tasks_arg(args.tasks), args.out, methods=methods, seeds=parse_seeds(args.seeds),
                          episodes=args.episodes, bc_steps=args.bc_steps, utd=args.utd, duration=args.duration,
-                         data_root=args.data_root, workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address)
+                         data_root=args.data_root, workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
+                         report_only=args.report)
+    if result["missing"]:
+        print(f"not finished (rerun without --report to run them): {', '.join(result['missing'])}")
     rows = [{**r, "method": METHOD_TITLES[r["method"]], "setting": "OOD" if r["ood"] else "ID",
              "successes": f"{r['success']}/{r['rollouts']}"} for r in result["cells"]]
     print_rows(rows, ["backbone", "task", "setting", "method", "successes", "score", "falls", "online_episodes",
@@ -440,6 +443,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="time limit (s) of online episodes and evaluation rollouts; default: the task's")
     p.add_argument("--data-root", default="data", help="demonstrations of task T are in DATA_ROOT/T; default: data")
     p.add_argument("--out", default="results/figure7", help="grid folder; default: results/figure7")
+    p.add_argument("--report", action="store_true",
+                   help="run nothing: write the table, JSON and bars from the finished cells")
     add_executor_args(p)
     p.set_defaults(func=cmd_figure7)
 

@@ -68,14 +68,17 @@ def _evaluation(path: Path, seeds: list[int]) -> dict | None:
 
 def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps: int, utd: int,
              duration: float | None, data_root: Path, workers: int, backend: str, ray_address: str | None,
-             progress: bool) -> dict:
-    """Steer (if the method does) and evaluate one cell; both resume."""
+             progress: bool, report_only: bool = False) -> dict | None:
+    """Steer (if the method does) and evaluate one cell; both resume. `report_only`: only a
+    finished cell is read (None if it is not)."""
     from .episodes import evaluate_to
     from .steer_loop import steer, steer_summary
 
     eval_json = out / "eval" / f"{cell.slug}.json"
     steer_dir = None if cell.method == "base" else out / "steer" / cell.slug
     result = _evaluation(eval_json, seeds)
+    if result is None and report_only:
+        return None
     summary: dict = {}
     if steer_dir is not None and result is not None:      # finished: its weights need not be here
         summary = steer_summary(steer_dir)
@@ -102,10 +105,11 @@ def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps
 def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=METHODS,
                 seeds=DEFAULT_SEEDS, episodes: int = 20, bc_steps: int = 2000, utd: int = 20,
                 duration: float | None = None, data_root: str | Path = "data", workers: int = 1,
-                backend: str = "serial", ray_address: str | None = None, progress: bool = True) -> dict:
+                backend: str = "serial", ray_address: str | None = None, progress: bool = True,
+                report_only: bool = False) -> dict:
     """Every cell of the grid (resuming finished work), then the JSON, table and plot.
     `duration` limits online episodes and evaluation rollouts alike; demonstrations of task T
-    are read from ``data_root/T``."""
+    are read from ``data_root/T``. `report_only`: run nothing, report the finished cells."""
     from tqdm import tqdm
 
     from .tasks import load_task
@@ -114,20 +118,25 @@ def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=M
         load_task(t)
     out = Path(out)
     cells = grid(vlas, tasks, methods)
-    rows = []
-    for cell in tqdm(cells, desc="figure 7", disable=not progress):
-        rows.append(run_cell(cell, out, seeds=list(seeds), episodes=episodes, bc_steps=bc_steps, utd=utd,
-                             duration=duration, data_root=Path(data_root), workers=workers, backend=backend,
-                             ray_address=ray_address, progress=progress))
-        write_json(out / "figure7.json", _result(rows, seeds, episodes))   # a partial grid is kept
-    result = _result(rows, seeds, episodes)
+    rows, missing = [], []
+    for cell in tqdm(cells, desc="figure 7", disable=not progress or report_only):
+        row = run_cell(cell, out, seeds=list(seeds), episodes=episodes, bc_steps=bc_steps, utd=utd,
+                       duration=duration, data_root=Path(data_root), workers=workers, backend=backend,
+                       ray_address=ray_address, progress=progress, report_only=report_only)
+        if row is None:
+            missing.append(cell.slug)
+            continue
+        rows.append(row)
+        write_json(out / "figure7.json", _result(rows, seeds, episodes, missing))   # a partial grid is kept
+    result = _result(rows, seeds, episodes, missing)
+    write_json(out / "figure7.json", result)
     (out / "figure7.md").write_text(markdown_table(rows))
     plot(rows, out / "figure7.png")
     return result
 
 
-def _result(rows: list[dict], seeds, episodes: int) -> dict:
-    return {"seeds": list(seeds), "online_episodes_planned": episodes, "cells": rows}
+def _result(rows: list[dict], seeds, episodes: int, missing: list[str]) -> dict:
+    return {"seeds": list(seeds), "online_episodes_planned": episodes, "cells": rows, "missing": missing}
 
 
 def markdown_table(rows: list[dict]) -> str:

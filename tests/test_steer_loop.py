@@ -134,5 +134,12 @@ def test_figure7_grid_runs_every_cell_and_resumes(toys, tmp_path, capsys):
     assert {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.json")} == stamps
     again = {(c["ood"], c["method"]): c for c in json.loads((out / "figure7.json").read_text())["cells"]}
     assert again == cells
+    report = argv + ["--report"]                                     # runs nothing, names what is missing
+    report[report.index("--methods") + 1] = "base,dsrl,noise-bc,haf-steer"
+    assert main(report) == 0
+    reported = json.loads((out / "figure7.json").read_text())
+    assert reported["missing"] == [f"flow-{run.name}/toy_storage{o}/dsrl" for o in ("", "-ood")]
+    assert {(c["ood"], c["method"]): c for c in reported["cells"]} == cells
+    assert not (out / "steer" / f"flow-{run.name}" / "toy_storage" / "dsrl").exists()
     assert main(["figure7", "--vla", f"act:{run}", "--out", str(out)]) == 2
     assert "expected flow:RUN or haf:RUN" in capsys.readouterr().err
