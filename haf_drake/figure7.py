@@ -165,11 +165,16 @@ def markdown_table(rows: list[dict]) -> str:
                     *([same_order(by, _online, online)] if online else []),
                     same_order(by, lambda r: "-" if r["jerk_rms"] is None else f"{r['jerk_rms']:.0f}")])
     progress = table(
-        [f"{t}: score, milestones 1/2/3" for t in titles],
-        lambda by: [f"{by[m]['score']:.1f}, {'/'.join(str(n) for n in by[m].get('milestones', []))}"
-                    if m in by else "-" for m in methods])
-    return "\n".join([*successes, "", "Milestones reached (of the rollouts) and the mean score (0-100):", "",
-                      *progress]) + "\n"
+        [f"{t}: score; milestones 1/2/3; closest, m" for t in titles],
+        lambda by: [_progress(by[m]) if m in by else "-" for m in methods])
+    return "\n".join([*successes, "", "The mean score (0-100), the milestones reached (of the rollouts) and the mean "
+                      "closest approach of a hand to the target item:", "", *progress]) + "\n"
+
+
+def _progress(row: dict) -> str:
+    closest = row.get("closest_grasp_m")
+    return (f"{row['score']:.1f}; {'/'.join(str(n) for n in row.get('milestones', []))}; "
+            f"{'-' if closest is None else f'{closest:.2f}'}")
 
 
 def _online(row: dict) -> str:

@@ -123,7 +123,7 @@ def test_figure7_grid_runs_every_cell_and_resumes(toys, tmp_path, capsys):
     assert steer_meta["ood"] is True
     table = (out / "figure7.md").read_text()
     assert "| Base model | Noise BC | HAF-Steer |" in table and "OOD" in table
-    assert "| HAF-Steer: score, milestones 1/2/3 |" in table and all(len(c["milestones"]) == 3 for c in cells.values())
+    assert "| HAF-Steer: score; milestones 1/2/3; closest, m |" in table and all(len(c["milestones"]) == 3 for c in cells.values())
     assert (out / "figure7.png").stat().st_size > 1000
     stamps = {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.json")}
     assert len(stamps) == 6
