@@ -183,7 +183,8 @@ def _online(row: dict) -> str:
 
 
 def plot(rows: list[dict], path: Path) -> None:
-    """Grouped bars: successes per method, one group per backbone x task x setting."""
+    """Grouped bars, one group per backbone x task x setting: successes per method (top) and
+    the mean milestone score (bottom, which shows progress where nothing succeeds)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -193,16 +194,18 @@ def plot(rows: list[dict], path: Path) -> None:
     groups = list(dict.fromkeys((r["backbone"], r["task"], r["ood"]) for r in rows))
     x = np.arange(len(groups))
     w = 0.8 / max(1, len(methods))
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.6 * len(groups)), 3.6))
-    for i, m in enumerate(methods):
-        ys = [next((r["success"] for r in rows if (r["backbone"], r["task"], r["ood"]) == g and r["method"] == m), 0)
-              for g in groups]
-        ax.bar(x + (i - (len(methods) - 1) / 2) * w, ys, w, label=METHOD_TITLES[m])
-    ax.set_xticks(x, [f"{b}\n{t}\n{'OOD' if o else 'ID'}" for b, t, o in groups], fontsize=7)
     top = max((r["rollouts"] for r in rows), default=10)
-    ax.set_ylim(0, 1.25 * top)          # headroom for the legend
-    ax.set_ylabel(f"successes / {top}")
-    ax.legend(fontsize=7, ncol=len(methods), loc="upper center")
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(max(6.0, 1.6 * len(groups)), 5.6))
+    for ax, key, label, ymax in ((axes[0], "success", f"successes / {top}", top),
+                                 (axes[1], "score", "mean score (0-100)", 100)):
+        for i, m in enumerate(methods):
+            ys = [next((r[key] for r in rows if (r["backbone"], r["task"], r["ood"]) == g and r["method"] == m), 0)
+                  for g in groups]
+            ax.bar(x + (i - (len(methods) - 1) / 2) * w, ys, w, label=METHOD_TITLES[m])
+        ax.set_ylim(0, 1.25 * ymax)          # headroom for the legend
+        ax.set_ylabel(label)
+    axes[0].legend(fontsize=7, ncol=len(methods), loc="upper center")
+    axes[1].set_xticks(x, [f"{b}\n{t}\n{'OOD' if o else 'ID'}" for b, t, o in groups], fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
