@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .report import write_json
-from .steer_loop import ONLINE_METHODS
+from .steer_loop import ONLINE_METHODS, steer, steer_summary
 
 METHODS = ("base", "dsrl", "noise-bc", "haf-steer")
 METHOD_TITLES = {"base": "Base model", "dsrl": "DSRL", "noise-bc": "Noise BC", "haf-steer": "HAF-Steer"}
@@ -72,7 +72,6 @@ def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps
     """Steer (if the method does) and evaluate one cell; both resume. `report_only`: only a
     finished cell is read (None if it is not)."""
     from .episodes import evaluate_to
-    from .steer_loop import steer, steer_summary
 
     eval_json = out / "eval" / f"{cell.slug}.json"
     steer_dir = None if cell.method == "base" else out / "steer" / cell.slug
@@ -80,11 +79,10 @@ def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps
     if result is None and report_only:
         return None
     summary: dict = {}
-    if steer_dir is not None and result is not None:      # finished: its weights need not be here
-        summary = steer_summary(steer_dir)
-    elif steer_dir is not None:
-        summary = steer(cell.run, cell.method, cell.task, steer_dir, data=data_root / cell.task, ood=cell.ood,
-                        episodes=episodes, bc_steps=bc_steps, utd=utd, duration=duration, progress=progress)
+    if steer_dir is not None:       # a finished cell is read back: its weights need not be here
+        summary = steer_summary(steer_dir) if result is not None else steer(
+            cell.run, cell.method, cell.task, steer_dir, data=data_root / cell.task, ood=cell.ood,
+            episodes=episodes, bc_steps=bc_steps, utd=utd, duration=duration, progress=progress)
     if result is None:
         result = evaluate_to(eval_json, cell.vla, [cell.task], list(seeds), ood=cell.ood, workers=workers,
                              backend=backend, ray_address=ray_address, progress=progress, duration=duration,

@@ -98,34 +98,37 @@ def demo_round_trip(vla, demos: list[dict], codec, max_chunks: int = 32, refine_
     steps = vla.config.num_steps
     plain = round_trip(fn, chunks, steps, refine_iters)
     coded = euler_integrate(fn, codec.decode(codec.encode(plain["noise"])), steps)
-    err = coded - chunks
     result = {"chunks": len(obs), "inversion_rmse": plain["rmse"], "inversion_relative": plain["relative"],
-              "codec_rmse": float(err.pow(2).mean().sqrt()),
-              "codec_relative": float(err.norm() / chunks.norm().clamp_min(1e-12))}
+              "codec_rmse": float((coded - chunks).pow(2).mean().sqrt()), "codec_relative": _relative(coded, chunks)}
     if codec.kind == "spectral":
-        result.update(_fill_comparison(fn, plain["noise"], chunks, codec.k, steps))
+        result.update(_fill_comparison(fn, plain["noise"], chunks, codec, coded, steps))
     return result
 
 
-def _fill_comparison(fn, noise, chunks, k: int, steps: int) -> dict:
+def _relative(x, ref) -> float:
+    return float((x - ref).norm() / ref.norm().clamp_min(1e-12))
+
+
+def _fill_comparison(fn, noise, chunks, codec, coded, steps: int) -> dict:
     """The two inverses of the K-coefficient truncation (zero padding, the paper; fresh Gaussian
     noise in the dropped coefficients): the chunks they regenerate, their error and their jerk
-    (third difference RMS in normalized units per control step), and the noise energy kept."""
+    (third difference RMS in normalized units per control step), and the noise energy kept.
+    `coded` is the chunk already regenerated with the codec's own fill."""
     import torch
 
     from policies.flow import euler_integrate
-    from policies.steer.spectral import dct_truncate, idct_pad, kept_energy_fraction
+    from policies.steer.spectral import idct_pad, kept_energy_fraction
 
     def jerk(a):
         return float(torch.diff(a, n=3, dim=-2).pow(2).mean().sqrt())
 
-    coeffs = dct_truncate(noise, k)
     fills = {"demonstrated": {"jerk": jerk(chunks)}}
     for fill in ("zero", "noise"):
-        regen = euler_integrate(fn, idct_pad(coeffs, noise.shape[-2], fill, torch.Generator().manual_seed(0)), steps)
-        fills[fill] = {"relative": float((regen - chunks).norm() / chunks.norm().clamp_min(1e-12)),
-                       "jerk": jerk(regen)}
-    return {"energy_kept": kept_energy_fraction(noise, k), "energy_kept_white": k / noise.shape[-2], "fills": fills}
+        regen = coded if fill == codec.fill else euler_integrate(
+            fn, idct_pad(codec.coefficients(noise), codec.horizon, fill, torch.Generator().manual_seed(0)), steps)
+        fills[fill] = {"relative": _relative(regen, chunks), "jerk": jerk(regen)}
+    return {"energy_kept": kept_energy_fraction(noise, codec.k), "energy_kept_white": codec.k / codec.horizon,
+            "fills": fills}
 
 
 def _load_vla(vla_run: str, robot: str, seed: int):
