@@ -211,6 +211,7 @@ def cmd_steer(args) -> int:
 
     summary = steer(args.vla, args.method, args.task, args.out, data=args.data, ood=args.ood,
                     episodes=args.episodes, robot=args.robot, k=args.k, fill=args.fill, bc_steps=args.bc_steps,
+                    bc_holdout=args.bc_holdout,
                     utd=args.utd, seed=args.seed, duration=args.duration, restart=args.restart,
                     refine_iters=args.refine_iters)
     print_table(summary, title=f"steer {args.method} on {args.task}{' (ood)' if args.ood else ''}")
@@ -227,7 +228,7 @@ def cmd_figure7(args) -> int:
     result = run_figure7(args.vla, _tasks_arg(args.tasks), args.out, methods=methods, seeds=parse_seeds(args.seeds),
                          episodes=args.episodes, bc_steps=args.bc_steps, utd=args.utd, duration=args.duration,
                          data_root=args.data_root, workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
-                         report_only=args.report)
+                         report_only=args.report, dart=args.dart, bc_holdout=args.bc_holdout)
     if result["missing"]:
         print(f"not finished (rerun without --report to run them): {', '.join(result['missing'])}")
     rows = [{**r, "method": METHOD_TITLES[r["method"]], "setting": "OOD" if r["ood"] else "ID",
@@ -240,6 +241,9 @@ def cmd_figure7(args) -> int:
 
 def _sac_args(p) -> None:
     p.add_argument("--bc-steps", type=int, default=2000, help="behaviour-cloning steps (eq. 7); default: 2000")
+    p.add_argument("--bc-holdout", type=int, default=0, metavar="N",
+                   help="hold N demonstrations out of the offline buffer and keep the BC actor that fits them "
+                        "best (early stopping, checked every 50 steps); default: 0 (all --bc-steps, the paper)")
     p.add_argument("--utd", type=int, default=20, help="SAC updates per new transition; default: 20")
 
 
@@ -411,7 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ood", action="store_true", help="steer on the out-of-distribution variant")
     p.add_argument("--episodes", type=int, default=20, help="online episodes (noise-bc: none); default: 20")
     p.add_argument("--out", required=True, help="steer run folder (resumed if it holds a run)")
-    p.add_argument("--data", help="demonstrations of the task; default: data/TASK")
+    p.add_argument("--data", nargs="+", metavar="DIR", help="demonstrations of the task (one or more datasets); "
+                                                           "default: data/TASK")
     _sac_args(p)
     p.add_argument("--k", type=int, default=8, help="kept DCT coefficients; default: 8 (the paper)")
     p.add_argument("--fill", default="zero", choices=["zero", "noise"],
@@ -442,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float,
                    help="time limit (s) of online episodes and evaluation rollouts; default: the task's")
     p.add_argument("--data-root", default="data", help="demonstrations of task T are in DATA_ROOT/T; default: data")
+    p.add_argument("--dart", action="store_true",
+                   help="the offline buffers also hold DATA_ROOT/T_dart (the DART demonstrations); use another --out")
     p.add_argument("--out", default="results/figure7", help="grid folder; default: results/figure7")
     p.add_argument("--report", action="store_true",
                    help="run nothing: write the table, JSON and bars from the finished cells")

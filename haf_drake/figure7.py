@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .report import write_json
-from .steer_loop import ONLINE_METHODS, steer, steer_summary
+from .steer_loop import ONLINE_METHODS, check_recipe, steer, steer_summary
 
 METHODS = ("base", "dsrl", "noise-bc", "haf-steer")
 METHOD_TITLES = {"base": "Base model", "dsrl": "DSRL", "noise-bc": "Noise BC", "haf-steer": "HAF-Steer"}
@@ -68,9 +68,12 @@ def _evaluation(path: Path, seeds: list[int]) -> dict | None:
 
 def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps: int, utd: int,
              duration: float | None, data_root: Path, workers: int, backend: str, ray_address: str | None,
-             progress: bool, report_only: bool = False) -> dict | None:
+             progress: bool, report_only: bool = False, dart: bool = False, bc_holdout: int = 0) -> dict | None:
     """Steer (if the method does) and evaluate one cell; both resume. `report_only`: only a
-    finished cell is read (None if it is not)."""
+    finished cell is read (None if it is not). The offline buffer holds ``data_root/TASK``, and
+    with `dart` also ``data_root/TASK_dart``."""
+    from policies.steer.steering import STEER_META
+
     from .episodes import evaluate_to
 
     eval_json = out / "eval" / f"{cell.slug}.json"
@@ -79,10 +82,14 @@ def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps
     if result is None and report_only:
         return None
     summary: dict = {}
+    demos = [data_root / cell.task, *([data_root / f"{cell.task}_dart"] if dart else [])]
+    if steer_dir is not None and (steer_dir / STEER_META).exists():
+        check_recipe(json.loads((steer_dir / STEER_META).read_text()),
+                     {"demonstrations": [str(d) for d in demos], "bc_holdout": bc_holdout}, steer_dir)
     if steer_dir is not None:       # a finished cell is read back: its weights need not be here
         summary = steer_summary(steer_dir) if result is not None else steer(
-            cell.run, cell.method, cell.task, steer_dir, data=data_root / cell.task, ood=cell.ood,
-            episodes=episodes, bc_steps=bc_steps, utd=utd, duration=duration, progress=progress)
+            cell.run, cell.method, cell.task, steer_dir, data=demos, ood=cell.ood, episodes=episodes,
+            bc_steps=bc_steps, bc_holdout=bc_holdout, utd=utd, duration=duration, progress=progress)
     if result is None:
         result = evaluate_to(eval_json, cell.vla, [cell.task], list(seeds), ood=cell.ood, workers=workers,
                              backend=backend, ray_address=ray_address, progress=progress, duration=duration,
@@ -104,10 +111,11 @@ def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=M
                 seeds=DEFAULT_SEEDS, episodes: int = 20, bc_steps: int = 2000, utd: int = 20,
                 duration: float | None = None, data_root: str | Path = "data", workers: int = 1,
                 backend: str = "serial", ray_address: str | None = None, progress: bool = True,
-                report_only: bool = False) -> dict:
+                report_only: bool = False, dart: bool = False, bc_holdout: int = 0) -> dict:
     """Every cell of the grid (resuming finished work), then the JSON, table and plot.
     `duration` limits online episodes and evaluation rollouts alike; demonstrations of task T
-    are read from ``data_root/T``. `report_only`: run nothing, report the finished cells."""
+    are read from ``data_root/T`` (and ``data_root/T_dart`` with `dart`); `bc_holdout` of them
+    early-stop BC. `report_only`: run nothing, report the finished cells."""
     from tqdm import tqdm
 
     from .tasks import load_task
@@ -120,21 +128,38 @@ def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=M
     for cell in tqdm(cells, desc="figure 7", disable=not progress or report_only):
         row = run_cell(cell, out, seeds=list(seeds), episodes=episodes, bc_steps=bc_steps, utd=utd,
                        duration=duration, data_root=Path(data_root), workers=workers, backend=backend,
-                       ray_address=ray_address, progress=progress, report_only=report_only)
+                       ray_address=ray_address, progress=progress, report_only=report_only, dart=dart,
+                       bc_holdout=bc_holdout)
         if row is None:
             missing.append(cell.slug)
             continue
         rows.append(row)
-        write_json(out / "figure7.json", _result(rows, seeds, episodes, missing))   # a partial grid is kept
-    result = _result(rows, seeds, episodes, missing)
+        write_json(out / "figure7.json", _merged(out, rows, missing, seeds, episodes))   # a partial grid is kept
+    result = _merged(out, rows, missing, seeds, episodes)
     write_json(out / "figure7.json", result)
+    rows = result["cells"]
     (out / "figure7.md").write_text(markdown_table(rows))
     plot(rows, out / "figure7.png")
     return result
 
 
-def _result(rows: list[dict], seeds, episodes: int, missing: list[str]) -> dict:
-    return {"seeds": list(seeds), "online_episodes_planned": episodes, "cells": rows, "missing": missing}
+def _slug(row: dict) -> str:
+    return f"{row['backbone']}/{row['task']}{'-ood' if row['ood'] else ''}/{row['method']}"
+
+
+def _merged(out: Path, rows: list[dict], missing: list[str], seeds, episodes: int) -> dict:
+    """This run's cells, plus the cells of other backbones, tasks or methods that
+    ``OUT/figure7.json`` already reports for the same seeds (with their evaluation still on
+    disk), so that grids run one task or backbone at a time add up to one figure."""
+    old = json.loads((out / "figure7.json").read_text()) if (out / "figure7.json").exists() else {}
+    if old.get("seeds") != list(seeds):
+        old = {}
+    mine = {_slug(r) for r in rows}
+    kept = [r for r in old.get("cells", []) if _slug(r) not in mine and (out / "eval" / f"{_slug(r)}.json").exists()]
+    cells = sorted(rows + kept, key=lambda r: (r["backbone"], r["task"], r["ood"], METHODS.index(r["method"])))
+    done = {_slug(r) for r in cells}
+    return {"seeds": list(seeds), "online_episodes_planned": episodes, "cells": cells,
+            "missing": [m for m in dict.fromkeys([*old.get("missing", []), *missing]) if m not in done]}
 
 
 def markdown_table(rows: list[dict]) -> str:

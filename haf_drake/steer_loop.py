@@ -30,6 +30,7 @@ ONLINE_METHODS = ("haf-steer", "dsrl")          # the methods that run online ep
 STATE_FILE, EPISODES_FILE = "online_state.pt", "episodes.jsonl"
 ONLINE_SEED0 = 1000            # online episodes use seeds 1000, 1001, ... (evaluation: 0-999)
 ONLINE_CAPACITY = 20_000       # online transitions kept (about 1000 episodes of 20 chunks)
+RECIPE_DEFAULTS = {"bc_holdout": 0}     # what runs that did not record a setting used
 
 
 class SteeredVLAPolicy(ChunkedVLAPolicy):
@@ -151,18 +152,24 @@ def _make_codec(method: str, horizon: int, action_dim: int, k: int, fill: str):
     return DSRLCodec(horizon, action_dim) if method == "dsrl" else SpectralCodec(horizon, action_dim, k, fill=fill)
 
 
-def _check_resume(meta: dict, expect: dict) -> None:
+def check_recipe(meta: dict, expect: dict, run: Path) -> None:
+    """Refuse to resume (or reuse) a steer run made with other settings. Runs from before a
+    setting was recorded are taken to have had its default (none for the demonstrations)."""
     for key, value in expect.items():
-        if meta.get(key) != value:
-            raise ValueError(f"steer run was made with {key}={meta.get(key)!r}, this command asks for "
+        made = meta.get(key, RECIPE_DEFAULTS.get(key, value))
+        if made != value:
+            raise ValueError(f"steer run {run} was made with {key}={made!r}, this command asks for "
                              f"{value!r}; use another --out or --restart")
 
 
-def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | Path | None = None,
+def steer(vla_run: str, method: str, task: str, out: str | Path, *, data=None,
           ood: bool = False, episodes: int = 20, robot: str = "talos", k: int = 8, fill: str = "zero",
-          bc_steps: int = 2000, utd: int = 20, seed: int = 0, duration: float | None = None, refine_iters: int = 0,
-          restart: bool = False, progress: bool = True) -> dict:
-    """Train a steering agent for `task` against the simulator; returns the run summary."""
+          bc_steps: int = 2000, bc_holdout: int = 0, utd: int = 20, seed: int = 0, duration: float | None = None,
+          refine_iters: int = 0, restart: bool = False, progress: bool = True) -> dict:
+    """Train a steering agent for `task` against the simulator; returns the run summary.
+    `data`: one or more folders of the task's demonstrations (default ``data/TASK``).
+    `bc_holdout`: demonstrations held out of the offline buffer to early-stop BC on (0: none,
+    `bc_steps` BC steps as in the paper)."""
     import torch
     from tqdm import tqdm
 
@@ -184,14 +191,15 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
     vla = freeze(lp.model)
     fingerprint = vla_fingerprint(vla)
     out = Path(out)
-    expect = {"method": method, "task": task, "ood": ood, "vla_fingerprint": fingerprint}
+    roots = [Path(d) for d in ([data] if isinstance(data, (str, Path)) else data or [Path("data") / task])]
+    expect = {"method": method, "task": task, "ood": ood, "vla_fingerprint": fingerprint,
+              "demonstrations": [str(r) for r in roots], "bc_holdout": bc_holdout}
     online_episodes = episodes if method in ONLINE_METHODS else 0
 
-    data = Path(data) if data else Path("data") / task
     resumed = (out / STATE_FILE).exists() and not restart
     if resumed:
         agent, codec, meta = load_steer_run(out, vla, robot=spec.name)
-        _check_resume(meta, expect)
+        check_recipe(meta, expect, out)
         state = torch.load(out / STATE_FILE, weights_only=False)
         agent.actor_opt.load_state_dict(state["actor_opt"])
         agent.critic_opt.load_state_dict(state["critic_opt"])
@@ -201,30 +209,41 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
         agent.generator.set_state(state["generator"])
         online, offline = _restore_buffer(state["online"]), _restore_buffer(state["offline"])
         done_eps, bc_loss = state["episodes_done"], state["bc_loss"]
-        round_trip = meta.get("round_trip")
+        round_trip, early_stopping = meta.get("round_trip"), meta.get("bc_early_stopping")
     else:
-        if not data.exists():
-            raise FileNotFoundError(f"no demonstrations for {task} at {data} (run `haf-drake collect --task {task} "
-                                    f"--episodes 10 --out {data}`, or pass --data)")
-        held = json.loads((data / "meta" / "info.json").read_text()).get("haf_task")
-        if held != task:
-            raise ValueError(f"{data} holds demonstrations of {held!r}, not {task!r}")
-        ds = DemoDataset(data, horizon=lp.horizon)
+        for root in roots:
+            if not root.exists():
+                raise FileNotFoundError(f"no demonstrations for {task} at {root} (run `haf-drake collect --task "
+                                        f"{task} --episodes 10 --out {root}`, or pass --data)")
+            held = json.loads((root / "meta" / "info.json").read_text()).get("haf_task")
+            if held != task:
+                raise ValueError(f"{root} holds demonstrations of {held!r}, not {task!r}")
+        ds = DemoDataset(roots, horizon=lp.horizon)
+        if not 0 <= bc_holdout < len(ds.episodes):
+            raise ValueError(f"--bc-holdout {bc_holdout}: needs 0 <= N < {len(ds.episodes)} (the demonstrations)")
         codec = _make_codec(method, lp.horizon, lp.layout.dim, k, fill)
         demos = list(offline_episodes(ds, lp.normalizer))
         offline, codec, _ = build_offline_buffer(vla, demos, codec, refine_iters=refine_iters)
         round_trip = demo_round_trip(vla, demos, codec, refine_iters=refine_iters)
         cfg = SACConfig(utd=utd, seed=seed)
         agent = SpectralSAC(feature_dim(vla), codec.latent_dim, 3.0, cfg)
-        bc = agent.bc_pretrain(offline, bc_steps) if bc_steps else [float("nan")]
+        early = None
+        if bc_holdout:
+            offline, holdout = _hold_out(offline, [len(d["actions"]) for d in demos], bc_holdout, seed)
+            early = agent.bc_pretrain_early_stopped(offline, holdout, bc_steps)
+            bc = early.pop("losses")
+        else:
+            bc = agent.bc_pretrain(offline, bc_steps) if bc_steps else [float("nan")]
         bc_loss = float(np.mean(bc[-50:]))
+        early_stopping = None if early is None else {"held_out_demonstrations": bc_holdout, **early}
         online = ReplayBuffer(feature_dim(vla), codec.latent_dim, capacity=ONLINE_CAPACITY)
         done_eps = []
         out.mkdir(parents=True, exist_ok=True)
         (out / EPISODES_FILE).write_text("")
     meta = {**steer_meta(vla, lp.meta, method, codec), "robot": spec.name, "task": task, "ood": ood,
             "vla_run": str(vla_run), "online_episodes_planned": online_episodes, "bc_steps": bc_steps,
-            "refine_iters": refine_iters,
+            "refine_iters": refine_iters, "demonstrations": expect["demonstrations"], "bc_holdout": bc_holdout,
+            "bc_early_stopping": early_stopping,
             "offline_transitions": len(offline), "bc_loss": bc_loss, "round_trip": round_trip}
 
     def checkpoint():
@@ -282,6 +301,16 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
     return steer_summary(out)
 
 
+def _hold_out(offline, lengths: list[int], n: int, seed: int):
+    """(training buffer, held-out buffer): the transitions of `n` demonstrations drawn with
+    `seed` go to the second; `lengths` are the demonstrations' transition counts, in order."""
+    starts = np.cumsum([0, *lengths])
+    held = set(np.random.default_rng(seed).choice(len(lengths), n, replace=False).tolist())
+    idx = {h: [i for e in range(len(lengths)) if (e in held) == h for i in range(starts[e], starts[e + 1])]
+           for h in (False, True)}
+    return offline.subset(idx[False]), offline.subset(idx[True])
+
+
 def steer_summary(out: str | Path) -> dict:
     """The summary of a steering run, read from its ``steer.json`` and ``episodes.jsonl``
     (so that a finished run can be reported without its weights or replay state)."""
@@ -294,6 +323,8 @@ def steer_summary(out: str | Path) -> dict:
     done = [json.loads(line) for line in (out / EPISODES_FILE).read_text().splitlines() if line.strip()]
     return {**{k: meta[k] for k in ("method", "task", "ood", "vla_run", "offline_transitions", "bc_loss",
                                     "round_trip")},
+            "demonstrations": meta.get("demonstrations"), "bc_holdout": meta.get("bc_holdout", 0),
+            "bc_best_step": (meta.get("bc_early_stopping") or {}).get("best_step"),
             "out": str(out), "online_episodes": len(done),
             "online_successes": int(sum(r["success"] for r in done)),
             "online_falls": int(sum(r["fell"] for r in done)),

@@ -79,6 +79,27 @@ def test_noise_bc_has_no_online_episodes_and_dsrl_is_dc_only(toys):
     assert meta["codec"]["kind"] == "dsrl" and meta["act_dim"] == 25
 
 
+def test_bc_early_stops_on_held_out_demonstrations(toys, capsys):
+    """Two datasets (the same one twice): one demonstration is held out of the offline buffer,
+    BC keeps the actor that fits it best; resuming with another hold-out is refused."""
+    root, data, run = toys
+    args = ["steer", "--vla", str(run), "--method", "noise-bc", "--task", "toy_storage", "--data", str(data),
+            str(data), "--out", str(root / "nbc_es"), "--bc-steps", "120", "--bc-holdout", "1"]
+    assert main(args) == 0
+    meta = json.loads((root / "nbc_es" / "steer.json").read_text())
+    assert meta["offline_transitions"] == 2 and meta["demonstrations"] == [str(data)] * 2   # 2 of 4 held out
+    early = meta["bc_early_stopping"]
+    assert early["held_out_demonstrations"] == 1 and [s for s, _ in early["holdout"]] == [0, 50, 100, 120]
+    assert early["best_holdout_loss"] == min(loss for _, loss in early["holdout"])
+    args[args.index("--bc-holdout") + 1] = "0"
+    assert main(args) == 2
+    assert "bc_holdout=1" in capsys.readouterr().err
+    args[args.index("--bc-holdout") + 1] = "2"
+    args[args.index("--out") + 1] = str(root / "nbc_es2")
+    assert main(args) == 2                                          # every demonstration held out
+    assert "--bc-holdout 2: needs 0 <= N < 2" in capsys.readouterr().err
+
+
 def test_steer_run_for_another_vla_or_task_data_is_refused(toys, tmp_path, capsys):
     root, data, run = toys
     other = tmp_path / "other"
@@ -141,5 +162,9 @@ def test_figure7_grid_runs_every_cell_and_resumes(toys, tmp_path, capsys):
     assert reported["missing"] == [f"flow-{run.name}/toy_storage{o}/dsrl" for o in ("", "-ood")]
     assert {(c["ood"], c["method"]): c for c in reported["cells"]} == cells
     assert not (out / "steer" / f"flow-{run.name}" / "toy_storage" / "dsrl").exists()
+    subset = report.copy()                                           # a run over part of the grid keeps the rest
+    subset[subset.index("--methods") + 1] = "base"
+    assert main(subset) == 0
+    assert json.loads((out / "figure7.json").read_text()) == reported
     assert main(["figure7", "--vla", f"act:{run}", "--out", str(out)]) == 2
     assert "expected flow:RUN or haf:RUN" in capsys.readouterr().err

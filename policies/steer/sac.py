@@ -86,6 +86,18 @@ class ReplayBuffer:
         idx = rng.integers(0, self.size, n)
         return {k: torch.from_numpy(v[idx]) for k, v in self.data.items()}
 
+    def everything(self) -> dict[str, torch.Tensor]:
+        return {k: torch.from_numpy(v[:self.size]) for k, v in self.data.items()}
+
+    def subset(self, idx) -> "ReplayBuffer":
+        """A new buffer holding the transitions at `idx` (positions in insertion order, before
+        the ring wraps)."""
+        idx = np.asarray(idx, dtype=int)
+        out = ReplayBuffer(self.data["obs"].shape[1], self.data["action"].shape[1], max(1, len(idx)))
+        if len(idx):
+            out.add_batch(*(self.data[k][idx] for k in ("obs", "action", "reward", "next_obs", "done")))
+        return out
+
 
 def episode_transitions(obs: np.ndarray, actions: np.ndarray, success: bool,
                         terminated: bool = True) -> dict[str, np.ndarray]:
@@ -194,14 +206,34 @@ class SpectralSAC(nn.Module):
         """Eq. 7: regress the actor's mean action onto the expert spectral actions."""
         losses = []
         for _ in range(steps):
-            b = offline.sample(batch_size or self.cfg.batch_size, self.rng)
-            loss = (self.actor(b["obs"], deterministic=True)[2] - b["action"]).pow(2).sum(-1
-                                                                                     ).mean()
+            loss = self._bc_loss(offline.sample(batch_size or self.cfg.batch_size, self.rng))
             self.actor_opt.zero_grad(set_to_none=True)
             loss.backward()
             self.actor_opt.step()
             losses.append(float(loss.detach()))
         return losses
+
+    def bc_pretrain_early_stopped(self, offline: ReplayBuffer, holdout: ReplayBuffer, max_steps: int,
+                                  eval_every: int = 50) -> dict[str, Any]:
+        """Eq. 7 with early stopping: up to `max_steps` BC steps, the actor scored on all of
+        `holdout` (transitions of held-out demonstrations) every `eval_every` steps; the best
+        actor is kept. Returns the training losses, the held-out curve [(step, loss)] and the
+        chosen step."""
+        with torch.no_grad():
+            curve = [(0, float(self._bc_loss(holdout.everything())))]
+        best_state, losses = copy.deepcopy(self.actor.state_dict()), []
+        while len(losses) < max_steps:
+            losses += self.bc_pretrain(offline, min(eval_every, max_steps - len(losses)))
+            with torch.no_grad():
+                curve.append((len(losses), float(self._bc_loss(holdout.everything()))))
+            if curve[-1][1] < min(loss for _, loss in curve[:-1]):
+                best_state = copy.deepcopy(self.actor.state_dict())
+        best_step, best_loss = min(curve, key=lambda c: c[1])
+        self.actor.load_state_dict(best_state)
+        return {"losses": losses, "holdout": curve, "best_step": best_step, "best_holdout_loss": best_loss}
+
+    def _bc_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return (self.actor(batch["obs"], deterministic=True)[2] - batch["action"]).pow(2).sum(-1).mean()
 
     def _mixed_batch(self, offline: ReplayBuffer | None, online: ReplayBuffer | None):
         n = self.cfg.batch_size

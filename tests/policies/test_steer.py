@@ -118,6 +118,28 @@ def test_bc_init_regresses_expert_actions():
     assert all(torch.equal(a, b) for a, b in zip(critic_before, agent.critic.parameters()))
 
 
+def test_bc_early_stopping_keeps_the_actor_that_fits_held_out_demonstrations_best():
+    """Labels that are noise: fitting the 8 training ones more only hurts the held-out ones."""
+    rng = np.random.default_rng(0)
+
+    def buffer(n):
+        x = rng.normal(size=(n, 3)).astype(np.float32)
+        buf = ReplayBuffer(3, 4, n)
+        buf.add_batch(x, rng.normal(scale=0.5, size=(n, 4)), np.zeros(n), x, np.ones(n))
+        return buf
+
+    train, holdout = buffer(8), buffer(64)
+    agent = SpectralSAC(3, 4, 2.0, SACConfig(hidden=64, batch_size=8, actor_lr=3e-3))
+    early = agent.bc_pretrain_early_stopped(train, holdout, 400, eval_every=50)
+    assert [step for step, _ in early["holdout"]] == list(range(0, 401, 50)) and len(early["losses"]) == 400
+    assert early["best_holdout_loss"] == min(loss for _, loss in early["holdout"])
+    assert early["best_step"] < 400 and early["holdout"][-1][1] > early["best_holdout_loss"]
+    with torch.no_grad():                                 # the kept actor is the best one, not the last
+        assert float(agent._bc_loss(holdout.everything())) == pytest.approx(early["best_holdout_loss"], rel=1e-6)
+    assert len(train.subset([1, 3])) == 2 and torch.equal(train.subset([1, 3]).everything()["obs"],
+                                                          train.everything()["obs"][[1, 3]])
+
+
 @pytest.mark.parametrize("kind,method", [("flow", "haf-steer"), ("haf", "haf-steer"),
                                          ("haf", "dsrl")])
 def test_steering_keeps_vla_frozen(trained, kind, method):
