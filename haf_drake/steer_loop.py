@@ -93,8 +93,7 @@ def demo_round_trip(vla, demos: list[dict], codec, max_chunks: int = 32, refine_
             obs.append(o)
             chunks.append(a)
     obs, chunks = obs[:max_chunks], torch.as_tensor(np.stack(chunks[:max_chunks]))
-    batch = {"image": np.stack([o["image"] for o in obs]), "state": np.stack([o["state"] for o in obs]),
-             "instruction": [o["instruction"] for o in obs]}
+    batch = _demo_batch(obs)
     fn = velocity_fn_for(vla, batch, chunks)
     steps = vla.config.num_steps
     plain = round_trip(fn, chunks, steps, refine_iters)
@@ -229,9 +228,10 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data=None,
         agent = SpectralSAC(feature_dim(vla), codec.latent_dim, 3.0, cfg)
         early = None
         if bc_holdout:
-            offline, holdout = _hold_out(offline, [len(d["actions"]) for d in demos], bc_holdout, seed)
+            offline, holdout, held = _hold_out(offline, demos, bc_holdout, seed)
             early = agent.bc_pretrain_early_stopped(offline, holdout, bc_steps)
             bc = early.pop("losses")
+            early["chunk_error"] = held_out_chunk_error(vla, agent, codec, held, lp.num_steps)
         else:
             bc = agent.bc_pretrain(offline, bc_steps) if bc_steps else [float("nan")]
         bc_loss = float(np.mean(bc[-50:]))
@@ -301,14 +301,40 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data=None,
     return steer_summary(out)
 
 
-def _hold_out(offline, lengths: list[int], n: int, seed: int):
-    """(training buffer, held-out buffer): the transitions of `n` demonstrations drawn with
-    `seed` go to the second; `lengths` are the demonstrations' transition counts, in order."""
-    starts = np.cumsum([0, *lengths])
-    held = set(np.random.default_rng(seed).choice(len(lengths), n, replace=False).tolist())
-    idx = {h: [i for e in range(len(lengths)) if (e in held) == h for i in range(starts[e], starts[e + 1])]
+def _hold_out(offline, demos: list[dict], n: int, seed: int):
+    """(training buffer, held-out buffer, held-out demonstrations): `n` demonstrations drawn
+    with `seed`; `offline` holds the transitions of all `demos`, in order."""
+    starts = np.cumsum([0, *(len(d["actions"]) for d in demos)])
+    held = set(np.random.default_rng(seed).choice(len(demos), n, replace=False).tolist())
+    idx = {h: [i for e in range(len(demos)) if (e in held) == h for i in range(starts[e], starts[e + 1])]
            for h in (False, True)}
-    return offline.subset(idx[False]), offline.subset(idx[True])
+    return offline.subset(idx[False]), offline.subset(idx[True]), [demos[e] for e in sorted(held)]
+
+
+def held_out_chunk_error(vla, agent, codec, demos: list[dict], num_steps: int | None = None) -> dict:
+    """How close chunks come to the demonstrated ones at held-out demonstrations' decision points
+    (relative error, normalized units): the deterministic steered actor's, and the base model's
+    from fresh Gaussian noise."""
+    import torch
+
+    from policies.steer.steering import SteeredPolicy
+
+    steered = SteeredPolicy(vla, agent, codec, num_steps=num_steps)
+    generator = torch.Generator().manual_seed(0)
+    chunks: dict[str, list] = {"steered": [], "base": [], "demonstrated": []}
+    with torch.no_grad():
+        for d in demos:
+            batch = _demo_batch(d["obs"][:-1])
+            chunks["steered"].append(steered.act(batch, deterministic=True)["actions"])
+            chunks["base"].append(vla.sample_actions(batch, num_steps=num_steps, generator=generator))
+            chunks["demonstrated"].append(torch.as_tensor(d["actions"]))
+    ref = torch.cat(chunks.pop("demonstrated"))
+    return {"chunks": len(ref), **{k: _relative(torch.cat(v), ref) for k, v in chunks.items()}}
+
+
+def _demo_batch(obs: list[dict]) -> dict:
+    return {"image": np.stack([o["image"] for o in obs]), "state": np.stack([o["state"] for o in obs]),
+            "instruction": [o["instruction"] for o in obs]}
 
 
 def steer_summary(out: str | Path) -> dict:

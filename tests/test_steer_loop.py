@@ -91,6 +91,7 @@ def test_bc_early_stops_on_held_out_demonstrations(toys, capsys):
     early = meta["bc_early_stopping"]
     assert early["held_out_demonstrations"] == 1 and [s for s, _ in early["holdout"]] == [0, 50, 100, 120]
     assert early["best_holdout_loss"] == min(loss for _, loss in early["holdout"])
+    assert early["chunk_error"]["chunks"] == 2 and all(early["chunk_error"][k] > 0 for k in ("steered", "base"))
     args[args.index("--bc-holdout") + 1] = "0"
     assert main(args) == 2
     assert "bc_holdout=1" in capsys.readouterr().err
