@@ -350,12 +350,22 @@ def steer_summary(out: str | Path) -> dict:
     return {**{k: meta[k] for k in ("method", "task", "ood", "vla_run", "offline_transitions", "bc_loss",
                                     "round_trip")},
             "demonstrations": meta.get("demonstrations"), "bc_holdout": meta.get("bc_holdout", 0),
-            "bc_best_step": (meta.get("bc_early_stopping") or {}).get("best_step"),
+            **_early_stopping_summary(meta.get("bc_early_stopping")),
             "out": str(out), "online_episodes": len(done),
             "online_successes": int(sum(r["success"] for r in done)),
             "online_falls": int(sum(r["fell"] for r in done)),
             "updates": done[-1]["updates"] if done else 0,
             "jerk_rms_mean": mean_of([r.get("jerk_rms") for r in done])}
+
+
+def _early_stopping_summary(early: dict | None) -> dict:
+    """BC early stopping in a run summary: the chosen step, the held-out BC loss at the start,
+    there and at the end, and the held-out chunk errors."""
+    if not early:
+        return {}
+    curve = early["holdout"]
+    return {"bc_best_step": early["best_step"], "bc_chunk_error": early.get("chunk_error"),
+            "bc_holdout_loss": {"start": curve[0][1], "best": early["best_holdout_loss"], "end": curve[-1][1]}}
 
 
 def _buffer_state(buf) -> dict:

@@ -10,6 +10,7 @@ import pytest
 
 from haf_drake.cli import main
 from haf_drake.episodes import collect
+from haf_drake.steer_loop import steer_summary
 
 
 @pytest.fixture(scope="module")
@@ -92,6 +93,8 @@ def test_bc_early_stops_on_held_out_demonstrations(toys, capsys):
     assert early["held_out_demonstrations"] == 1 and [s for s, _ in early["holdout"]] == [0, 50, 100, 120]
     assert early["best_holdout_loss"] == min(loss for _, loss in early["holdout"])
     assert early["chunk_error"]["chunks"] == 2 and all(early["chunk_error"][k] > 0 for k in ("steered", "base"))
+    summary = steer_summary(root / "nbc_es")
+    assert summary["bc_best_step"] == early["best_step"] and summary["bc_holdout_loss"]["end"] == early["holdout"][-1][1]
     args[args.index("--bc-holdout") + 1] = "0"
     assert main(args) == 2
     assert "bc_holdout=1" in capsys.readouterr().err
