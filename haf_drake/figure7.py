@@ -138,8 +138,9 @@ def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=M
     result = _merged(out, rows, missing, seeds, episodes)
     write_json(out / "figure7.json", result)
     rows = result["cells"]
-    (out / "figure7.md").write_text(markdown_table(rows))
-    plot(rows, out / "figure7.png")
+    if rows:                                 # with nothing finished, the JSON says what is missing
+        (out / "figure7.md").write_text(markdown_table(rows))
+        plot(rows, out / "figure7.png")
     return result
 
 

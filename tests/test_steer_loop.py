@@ -170,5 +170,8 @@ def test_figure7_grid_runs_every_cell_and_resumes(toys, tmp_path, capsys):
     subset[subset.index("--methods") + 1] = "base"
     assert main(subset) == 0
     assert json.loads((out / "figure7.json").read_text()) == reported
+    empty = tmp_path / "empty"                                       # nothing finished: the JSON says so
+    assert main([*report[:report.index("--out")], "--out", str(empty), "--report"]) == 0
+    assert len(json.loads((empty / "figure7.json").read_text())["missing"]) == 8 and not (empty / "figure7.png").exists()
     assert main(["figure7", "--vla", f"act:{run}", "--out", str(out)]) == 2
     assert "expected flow:RUN or haf:RUN" in capsys.readouterr().err
