@@ -19,6 +19,7 @@ METHODS = ("base", "dsrl", "noise-bc", "haf-steer")
 METHOD_TITLES = {"base": "Base model", "dsrl": "DSRL", "noise-bc": "Noise BC", "haf-steer": "HAF-Steer"}
 STEERABLE_KINDS = ("flow", "haf")     # the VLAs whose noise can be steered
 DEFAULT_SEEDS = tuple(range(100, 110))
+LEGACY_RECIPE = {"bc_steps": 2000, "utd": 20, "duration": None, "dart": False, "bc_holdout": 0}   # before it was recorded
 
 
 @dataclass(frozen=True)
@@ -72,8 +73,6 @@ def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps
     """Steer (if the method does) and evaluate one cell; both resume. `report_only`: only a
     finished cell is read (None if it is not). The offline buffer holds ``data_root/TASK``, and
     with `dart` also ``data_root/TASK_dart``."""
-    from policies.steer.steering import STEER_META
-
     from .episodes import evaluate_to
 
     eval_json = out / "eval" / f"{cell.slug}.json"
@@ -82,14 +81,10 @@ def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps
     if result is None and report_only:
         return None
     summary: dict = {}
-    demos = [data_root / cell.task, *([data_root / f"{cell.task}_dart"] if dart else [])]
-    if steer_dir is not None and (steer_dir / STEER_META).exists():
-        check_recipe(json.loads((steer_dir / STEER_META).read_text()),
-                     {"demonstrations": [str(d) for d in demos], "bc_holdout": bc_holdout}, steer_dir)
     if steer_dir is not None:       # a finished cell is read back: its weights need not be here
         summary = steer_summary(steer_dir) if result is not None else steer(
-            cell.run, cell.method, cell.task, steer_dir, data=demos, ood=cell.ood, episodes=episodes,
-            bc_steps=bc_steps, bc_holdout=bc_holdout, utd=utd, duration=duration, progress=progress)
+            cell.run, cell.method, cell.task, steer_dir, data=_demonstrations(cell, data_root, dart), ood=cell.ood,
+            episodes=episodes, bc_steps=bc_steps, bc_holdout=bc_holdout, utd=utd, duration=duration, progress=progress)
     if result is None:
         result = evaluate_to(eval_json, cell.vla, [cell.task], list(seeds), ood=cell.ood, workers=workers,
                              backend=backend, ray_address=ray_address, progress=progress, duration=duration,
@@ -105,6 +100,23 @@ def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps
             "online_falls": summary.get("online_falls", 0),
             "online_jerk_rms": summary.get("jerk_rms_mean"), "eval": str(eval_json),
             "steer": None if steer_dir is None else str(steer_dir)}
+
+
+def _demonstrations(cell: Cell, data_root: Path, dart: bool) -> list[Path]:
+    return [data_root / cell.task, *([data_root / f"{cell.task}_dart"] if dart else [])]
+
+
+def check_recipes(cells: list[Cell], out: Path, *, data_root: Path, dart: bool, bc_steps: int, bc_holdout: int) -> None:
+    """Refuse, before anything runs or is written, a grid whose cells already hold steer runs
+    made with other demonstrations or BC settings."""
+    from policies.steer.steering import STEER_META
+
+    for cell in cells:
+        meta = out / "steer" / cell.slug / STEER_META
+        if cell.method != "base" and meta.exists():
+            check_recipe(json.loads(meta.read_text()), {
+                "demonstrations": [str(d) for d in _demonstrations(cell, data_root, dart)], "bc_steps": bc_steps,
+                "bc_holdout": bc_holdout}, meta.parent)
 
 
 def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=METHODS,
@@ -124,6 +136,9 @@ def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=M
         load_task(t)
     out = Path(out)
     cells = grid(vlas, tasks, methods)
+    recipe = {"online_episodes": episodes, "bc_steps": bc_steps, "utd": utd, "duration": duration, "dart": dart,
+              "bc_holdout": bc_holdout}
+    check_recipes(cells, out, data_root=Path(data_root), dart=dart, bc_steps=bc_steps, bc_holdout=bc_holdout)
     rows, missing = [], []
     for cell in tqdm(cells, desc="figure 7", disable=not progress or report_only):
         row = run_cell(cell, out, seeds=list(seeds), episodes=episodes, bc_steps=bc_steps, utd=utd,
@@ -134,9 +149,8 @@ def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=M
             missing.append(cell.slug)
             continue
         rows.append(row)
-        write_json(out / "figure7.json", _merged(out, rows, missing, seeds, episodes))   # a partial grid is kept
-    result = _merged(out, rows, missing, seeds, episodes)
-    write_json(out / "figure7.json", result)
+        _write_merged(out, rows, missing, list(seeds), recipe)           # a partial grid is kept
+    result = _write_merged(out, rows, missing, list(seeds), recipe)
     rows = result["cells"]
     if rows:                                 # with nothing finished, the JSON says what is missing
         (out / "figure7.md").write_text(markdown_table(rows))
@@ -148,19 +162,30 @@ def _slug(row: dict) -> str:
     return f"{row['backbone']}/{row['task']}{'-ood' if row['ood'] else ''}/{row['method']}"
 
 
-def _merged(out: Path, rows: list[dict], missing: list[str], seeds, episodes: int) -> dict:
-    """This run's cells, plus the cells of other backbones, tasks or methods that
-    ``OUT/figure7.json`` already reports for the same seeds (with their evaluation still on
-    disk), so that grids run one task or backbone at a time add up to one figure."""
-    old = json.loads((out / "figure7.json").read_text()) if (out / "figure7.json").exists() else {}
-    if old.get("seeds") != list(seeds):
-        old = {}
-    mine = {_slug(r) for r in rows}
-    kept = [r for r in old.get("cells", []) if _slug(r) not in mine and (out / "eval" / f"{_slug(r)}.json").exists()]
-    cells = sorted(rows + kept, key=lambda r: (r["backbone"], r["task"], r["ood"], METHODS.index(r["method"])))
-    done = {_slug(r) for r in cells}
-    return {"seeds": list(seeds), "online_episodes_planned": episodes, "cells": cells,
-            "missing": [m for m in dict.fromkeys([*old.get("missing", []), *missing]) if m not in done]}
+def _write_merged(out: Path, rows: list[dict], missing: list[str], seeds: list[int], recipe: dict) -> dict:
+    """Write ``OUT/figure7.json``: this run's cells, plus the cells of other backbones, tasks or
+    methods it already reports for the same seeds and recipe (with their evaluation still on
+    disk), so that grids run one task or backbone at a time add up to one figure. The file is
+    locked while it is read and rewritten, so processes sharing OUT keep each other's cells."""
+    import fcntl
+
+    path = out / "figure7.json"
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / ".figure7.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        old = json.loads(path.read_text()) if path.exists() else {}
+        old_recipe = old.get("recipe", {**LEGACY_RECIPE, "online_episodes": old.get("online_episodes_planned")})
+        if old.get("seeds") != seeds or old_recipe != recipe:
+            old = {}
+        mine = {_slug(r) for r in rows}
+        kept = [r for r in old.get("cells", []) if _slug(r) not in mine and (out / "eval" / f"{_slug(r)}.json").exists()]
+        cells = sorted(rows + kept, key=lambda r: (r["backbone"], r["task"], r["ood"], METHODS.index(r["method"])))
+        done = {_slug(r) for r in cells}
+        result = {"seeds": seeds, "recipe": recipe, "online_episodes_planned": recipe["online_episodes"],
+                  "cells": cells, "missing": [m for m in dict.fromkeys([*old.get("missing", []), *missing])
+                                              if m not in done]}
+        write_json(path, result)
+    return result
 
 
 def markdown_table(rows: list[dict]) -> str:

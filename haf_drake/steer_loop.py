@@ -153,15 +153,23 @@ def _make_codec(method: str, horizon: int, action_dim: int, k: int, fill: str):
 
 def check_recipe(meta: dict, expect: dict, run: Path) -> None:
     """Refuse to resume (or reuse) a steer run made with other settings. Runs from before a
-    setting was recorded are taken to have had its default (none for the demonstrations)."""
+    setting was recorded had its default (`RECIPE_DEFAULTS`), and read one demonstration folder
+    (which one was not recorded); demonstration folders compare as resolved paths."""
     for key, value in expect.items():
-        made = meta.get(key, RECIPE_DEFAULTS.get(key, value))
-        if made != value:
-            raise ValueError(f"steer run {run} was made with {key}={made!r}, this command asks for "
-                             f"{value!r}; use another --out or --restart")
+        made = meta.get(key, RECIPE_DEFAULTS.get(key))
+        if key == "demonstrations":
+            if made is None and len(value) == 1:
+                continue
+            same = made is not None and [Path(p).resolve() for p in made] == [Path(p).resolve() for p in value]
+        else:
+            same = made == value
+        if not same:
+            raise ValueError(f"steer run {run} was made with {key}="
+                             f"{'one unrecorded folder' if made is None and key == 'demonstrations' else repr(made)}, "
+                             f"this command asks for {value!r}; use another --out or --restart")
 
 
-def steer(vla_run: str, method: str, task: str, out: str | Path, *, data=None,
+def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | Path | list | None = None,
           ood: bool = False, episodes: int = 20, robot: str = "talos", k: int = 8, fill: str = "zero",
           bc_steps: int = 2000, bc_holdout: int = 0, utd: int = 20, seed: int = 0, duration: float | None = None,
           refine_iters: int = 0, restart: bool = False, progress: bool = True) -> dict:
@@ -192,7 +200,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data=None,
     out = Path(out)
     roots = [Path(d) for d in ([data] if isinstance(data, (str, Path)) else data or [Path("data") / task])]
     expect = {"method": method, "task": task, "ood": ood, "vla_fingerprint": fingerprint,
-              "demonstrations": [str(r) for r in roots], "bc_holdout": bc_holdout}
+              "demonstrations": [str(r) for r in roots], "bc_steps": bc_steps, "bc_holdout": bc_holdout}
     online_episodes = episodes if method in ONLINE_METHODS else 0
 
     resumed = (out / STATE_FILE).exists() and not restart
@@ -233,8 +241,9 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data=None,
             bc = early.pop("losses")
             early["chunk_error"] = held_out_chunk_error(vla, agent, codec, held, lp.num_steps)
         else:
-            bc = agent.bc_pretrain(offline, bc_steps) if bc_steps else [float("nan")]
-        bc_loss = float(np.mean(bc[-50:]))
+            bc = agent.bc_pretrain(offline, bc_steps)
+        kept = bc[:early["best_step"]] if early else bc       # the BC loss of the actor that is kept
+        bc_loss = float(np.mean(kept[-50:])) if kept else float("nan")
         early_stopping = None if early is None else {"held_out_demonstrations": bc_holdout, **early}
         online = ReplayBuffer(feature_dim(vla), codec.latent_dim, capacity=ONLINE_CAPACITY)
         done_eps = []
@@ -305,10 +314,12 @@ def _hold_out(offline, demos: list[dict], n: int, seed: int):
     """(training buffer, held-out buffer, held-out demonstrations): `n` demonstrations drawn
     with `seed`; `offline` holds the transitions of all `demos`, in order."""
     starts = np.cumsum([0, *(len(d["actions"]) for d in demos)])
-    held = set(np.random.default_rng(seed).choice(len(demos), n, replace=False).tolist())
-    idx = {h: [i for e in range(len(demos)) if (e in held) == h for i in range(starts[e], starts[e + 1])]
-           for h in (False, True)}
-    return offline.subset(idx[False]), offline.subset(idx[True]), [demos[e] for e in sorted(held)]
+    held = sorted(np.random.default_rng(seed).choice(len(demos), n, replace=False).tolist())
+    kept = [e for e in range(len(demos)) if e not in held]
+
+    def rows(episodes):
+        return [i for e in episodes for i in range(starts[e], starts[e + 1])]
+    return offline.subset(rows(kept)), offline.subset(rows(held)), [demos[e] for e in held]
 
 
 def held_out_chunk_error(vla, agent, codec, demos: list[dict], num_steps: int | None = None) -> dict:

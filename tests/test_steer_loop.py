@@ -4,13 +4,15 @@ the controller in the loop, resume, a frozen VLA, steered evaluation and refusal
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from haf_drake.cli import main
 from haf_drake.episodes import collect
-from haf_drake.steer_loop import steer_summary
+from haf_drake.steer_loop import check_recipe, steer_summary
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +90,7 @@ def test_bc_early_stops_on_held_out_demonstrations(toys, capsys):
             str(data), "--out", str(root / "nbc_es"), "--bc-steps", "120", "--bc-holdout", "1"]
     assert main(args) == 0
     meta = json.loads((root / "nbc_es" / "steer.json").read_text())
-    assert meta["offline_transitions"] == 2 and meta["demonstrations"] == [str(data)] * 2   # 2 of 4 held out
+    assert meta["offline_transitions"] == 2 and meta["demonstrations"] == [str(data)] * 2   # 1 of 2 held out
     early = meta["bc_early_stopping"]
     assert early["held_out_demonstrations"] == 1 and [s for s, _ in early["holdout"]] == [0, 50, 100, 120]
     assert early["best_holdout_loss"] == min(loss for _, loss in early["holdout"])
@@ -102,6 +104,22 @@ def test_bc_early_stops_on_held_out_demonstrations(toys, capsys):
     args[args.index("--out") + 1] = str(root / "nbc_es2")
     assert main(args) == 2                                          # every demonstration held out
     assert "--bc-holdout 2: needs 0 <= N < 2" in capsys.readouterr().err
+
+
+def test_recipe_check_of_runs_made_before_the_recipe_was_recorded(tmp_path):
+    old = {"method": "haf-steer", "task": "toy_storage", "ood": False, "vla_fingerprint": "f", "bc_steps": 2000}
+    ask = {**old, "demonstrations": ["data/toy_storage"], "bc_holdout": 0}
+    check_recipe(old, ask, tmp_path)                              # one folder and no hold-out, as runs then had
+    for change, message in (({"bc_holdout": 5}, "bc_holdout=0"), ({"demonstrations": ["a", "b"]}, "one unrecorded"),
+                            ({"ood": True}, "ood=False"), ({"bc_steps": 300}, "bc_steps=2000")):
+        with pytest.raises(ValueError, match=message):
+            check_recipe(old, {**ask, **change}, tmp_path)
+    with pytest.raises(ValueError, match="vla_fingerprint=None"):  # a missing identity key is refused
+        check_recipe({k: v for k, v in old.items() if k != "vla_fingerprint"}, ask, tmp_path)
+    made = {**ask, "demonstrations": [str(tmp_path / "d")]}        # folders compare as resolved paths
+    check_recipe(made, {**ask, "demonstrations": [os.path.relpath(tmp_path / "d")]}, tmp_path)
+    with pytest.raises(ValueError, match="demonstrations="):
+        check_recipe(made, {**ask, "demonstrations": [str(Path(tmp_path / "e"))]}, tmp_path)
 
 
 def test_steer_run_for_another_vla_or_task_data_is_refused(toys, tmp_path, capsys):
@@ -170,6 +188,9 @@ def test_figure7_grid_runs_every_cell_and_resumes(toys, tmp_path, capsys):
     subset[subset.index("--methods") + 1] = "base"
     assert main(subset) == 0
     assert json.loads((out / "figure7.json").read_text()) == reported
+    before = (out / "figure7.json").read_text()
+    assert main([*report, "--dart"]) == 2                            # finished cells of another recipe: refused
+    assert "demonstrations=" in capsys.readouterr().err and (out / "figure7.json").read_text() == before
     empty = tmp_path / "empty"                                       # nothing finished: the JSON says so
     assert main([*report[:report.index("--out")], "--out", str(empty), "--report"]) == 0
     assert len(json.loads((empty / "figure7.json").read_text())["missing"]) == 8 and not (empty / "figure7.png").exists()

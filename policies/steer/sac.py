@@ -219,17 +219,24 @@ class SpectralSAC(nn.Module):
         `holdout` (transitions of held-out demonstrations) every `eval_every` steps; the best
         actor is kept. Returns the training losses, the held-out curve [(step, loss)] and the
         chosen step."""
-        with torch.no_grad():
-            curve = [(0, float(self._bc_loss(holdout.everything())))]
-        best_state, losses = copy.deepcopy(self.actor.state_dict()), []
+        def snapshot():
+            return copy.deepcopy((self.actor.state_dict(), self.actor_opt.state_dict()))
+
+        def held_out_loss() -> float:
+            with torch.no_grad():
+                return float(self._bc_loss(holdout.everything()))
+
+        curve, best, losses = [(0, held_out_loss())], snapshot(), []
         while len(losses) < max_steps:
             losses += self.bc_pretrain(offline, min(eval_every, max_steps - len(losses)))
-            with torch.no_grad():
-                curve.append((len(losses), float(self._bc_loss(holdout.everything()))))
+            curve.append((len(losses), held_out_loss()))
+            if not math.isfinite(curve[-1][1]):
+                raise FloatingPointError(f"BC: held-out loss {curve[-1][1]} after {len(losses)} steps")
             if curve[-1][1] < min(loss for _, loss in curve[:-1]):
-                best_state = copy.deepcopy(self.actor.state_dict())
+                best = snapshot()
         best_step, best_loss = min(curve, key=lambda c: c[1])
-        self.actor.load_state_dict(best_state)
+        self.actor.load_state_dict(best[0])            # the weights and Adam's moments of that step
+        self.actor_opt.load_state_dict(best[1])
         return {"losses": losses, "holdout": curve, "best_step": best_step, "best_holdout_loss": best_loss}
 
     def _bc_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
