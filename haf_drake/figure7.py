@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .report import write_json
-from .steer_loop import ONLINE_METHODS, check_recipe, steer, steer_summary
+from .steer_loop import ONLINE_METHODS, check_recipe, demo_recipe, steer, steer_summary
 
 METHODS = ("base", "dsrl", "noise-bc", "haf-steer")
 METHOD_TITLES = {"base": "Base model", "dsrl": "DSRL", "noise-bc": "Noise BC", "haf-steer": "HAF-Steer"}
@@ -43,7 +43,12 @@ class Cell:
 
     @property
     def slug(self) -> str:
-        return f"{self.backbone}/{self.task}{'-ood' if self.ood else ''}/{self.method}"
+        return slug(self.backbone, self.task, self.ood, self.method)
+
+
+def slug(backbone: str, task: str, ood: bool, method: str) -> str:
+    """A cell's folder under OUT/eval and OUT/steer, and its name in `missing`."""
+    return f"{backbone}/{task}{'-ood' if ood else ''}/{method}"
 
 
 def grid(vlas: list[str], tasks: list[str], methods=METHODS, conditions=(False, True)) -> list[Cell]:
@@ -114,9 +119,8 @@ def check_recipes(cells: list[Cell], out: Path, *, data_root: Path, dart: bool, 
     for cell in cells:
         meta = out / "steer" / cell.slug / STEER_META
         if cell.method != "base" and meta.exists():
-            check_recipe(json.loads(meta.read_text()), {
-                "demonstrations": [str(d) for d in _demonstrations(cell, data_root, dart)], "bc_steps": bc_steps,
-                "bc_holdout": bc_holdout}, meta.parent)
+            check_recipe(json.loads(meta.read_text()),
+                         demo_recipe(_demonstrations(cell, data_root, dart), bc_steps, bc_holdout), meta.parent)
 
 
 def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=METHODS,
@@ -159,7 +163,7 @@ def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=M
 
 
 def _slug(row: dict) -> str:
-    return f"{row['backbone']}/{row['task']}{'-ood' if row['ood'] else ''}/{row['method']}"
+    return slug(row["backbone"], row["task"], row["ood"], row["method"])
 
 
 def _write_merged(out: Path, rows: list[dict], missing: list[str], seeds: list[int], recipe: dict) -> dict:

@@ -151,6 +151,12 @@ def _make_codec(method: str, horizon: int, action_dim: int, k: int, fill: str):
     return DSRLCodec(horizon, action_dim) if method == "dsrl" else SpectralCodec(horizon, action_dim, k, fill=fill)
 
 
+def demo_recipe(roots, bc_steps: int, bc_holdout: int) -> dict:
+    """The settings of a steer run's offline buffer and BC phase that a resumed or reused run
+    must share (checked by `check_recipe`)."""
+    return {"demonstrations": [str(r) for r in roots], "bc_steps": bc_steps, "bc_holdout": bc_holdout}
+
+
 def check_recipe(meta: dict, expect: dict, run: Path) -> None:
     """Refuse to resume (or reuse) a steer run made with other settings. Runs from before a
     setting was recorded had its default (`RECIPE_DEFAULTS`), and read one demonstration folder
@@ -200,7 +206,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
     out = Path(out)
     roots = [Path(d) for d in ([data] if isinstance(data, (str, Path)) else data or [Path("data") / task])]
     expect = {"method": method, "task": task, "ood": ood, "vla_fingerprint": fingerprint,
-              "demonstrations": [str(r) for r in roots], "bc_steps": bc_steps, "bc_holdout": bc_holdout}
+              **demo_recipe(roots, bc_steps, bc_holdout)}
     online_episodes = episodes if method in ONLINE_METHODS else 0
 
     resumed = (out / STATE_FILE).exists() and not restart
