@@ -18,6 +18,7 @@ from .steer_loop import ONLINE_METHODS, check_recipe, demo_recipe, steer, steer_
 METHODS = ("base", "dsrl", "noise-bc", "haf-steer")
 METHOD_TITLES = {"base": "Base model", "dsrl": "DSRL", "noise-bc": "Noise BC", "haf-steer": "HAF-Steer"}
 STEERABLE_KINDS = ("flow", "haf")     # the VLAs whose noise can be steered
+DEFAULT_TASKS = ("toy_storage", "basket_transfer")   # the paper's, in its order
 DEFAULT_SEEDS = tuple(range(100, 110))
 LEGACY_RECIPE = {"bc_steps": 2000, "utd": 20, "duration": None, "dart": False, "bc_holdout": 0}   # before it was recorded
 
@@ -183,13 +184,19 @@ def _write_merged(out: Path, rows: list[dict], missing: list[str], seeds: list[i
             old = {}
         mine = {_slug(r) for r in rows}
         kept = [r for r in old.get("cells", []) if _slug(r) not in mine and (out / "eval" / f"{_slug(r)}.json").exists()]
-        cells = sorted(rows + kept, key=lambda r: (r["backbone"], r["task"], r["ood"], METHODS.index(r["method"])))
+        cells = sorted(rows + kept, key=_cell_order)
         done = {_slug(r) for r in cells}
         result = {"seeds": seeds, "recipe": recipe, "online_episodes_planned": recipe["online_episodes"],
                   "cells": cells, "missing": [m for m in dict.fromkeys([*old.get("missing", []), *missing])
                                               if m not in done]}
         write_json(path, result)
     return result
+
+
+def _cell_order(r: dict) -> tuple:
+    """Backbone, then the paper's tasks in its order (others after, by name), ID before OOD, methods."""
+    task = DEFAULT_TASKS.index(r["task"]) if r["task"] in DEFAULT_TASKS else len(DEFAULT_TASKS)
+    return r["backbone"], task, r["task"], r["ood"], METHODS.index(r["method"])
 
 
 def markdown_table(rows: list[dict]) -> str:

@@ -196,3 +196,15 @@ def test_figure7_grid_runs_every_cell_and_resumes(toys, tmp_path, capsys):
     assert len(json.loads((empty / "figure7.json").read_text())["missing"]) == 8 and not (empty / "figure7.png").exists()
     assert main(["figure7", "--vla", f"act:{run}", "--out", str(out)]) == 2
     assert "expected flow:RUN or haf:RUN" in capsys.readouterr().err
+
+
+def test_figure7_rows_follow_the_papers_task_order():
+    """Toy Storage before Basket Transfer (the paper's order), other tasks after; ID before OOD."""
+    from haf_drake.figure7 import _cell_order
+
+    rows = [{"backbone": "flow-a", "task": t, "ood": o, "method": m}
+            for t in ("basket_transfer", "a_task", "toy_storage") for o in (True, False) for m in ("haf-steer", "base")]
+    order = [(r["task"], r["ood"], r["method"]) for r in sorted(rows, key=_cell_order)]
+    assert [t for t, _, _ in order[::4]] == ["toy_storage", "basket_transfer", "a_task"]
+    assert order[:4] == [("toy_storage", False, "base"), ("toy_storage", False, "haf-steer"),
+                         ("toy_storage", True, "base"), ("toy_storage", True, "haf-steer")]
