@@ -157,6 +157,21 @@ def demo_recipe(roots, bc_steps: int, bc_holdout: int) -> dict:
     return {"demonstrations": [str(r) for r in roots], "bc_steps": bc_steps, "bc_holdout": bc_holdout}
 
 
+def run_settings(method: str, *, utd: int, seed: int, refine_iters: int, k: int, fill: str) -> dict:
+    """The command's other settings that a resumed steer run must have been made with: SAC's
+    seed, the flow-reversal refinement, the spectral codec's K and fill, and (for the online
+    methods) the update-to-data ratio."""
+    return {"seed": seed, "refine_iters": refine_iters, **({"k": k, "fill": fill} if method != "dsrl" else {}),
+            **({"utd": utd} if method in ONLINE_METHODS else {})}
+
+
+def made_settings(meta: dict) -> dict:
+    """`run_settings` as a steer run recorded them (SAC config, codec, meta)."""
+    codec, sac = meta["codec"], meta["sac_config"]
+    return {"seed": sac["seed"], "utd": sac["utd"], "refine_iters": meta.get("refine_iters", 0),
+            **({"k": codec["k"], "fill": codec["fill"]} if codec["kind"] == "spectral" else {})}
+
+
 def check_recipe(meta: dict, expect: dict, run: Path) -> None:
     """Refuse to resume (or reuse) a steer run made with other settings. Runs from before a
     setting was recorded had its default (`RECIPE_DEFAULTS`), and read one demonstration folder
@@ -212,7 +227,9 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
     resumed = (out / STATE_FILE).exists() and not restart
     if resumed:
         agent, codec, meta = load_steer_run(out, vla, robot=spec.name)
-        check_recipe(meta, expect, out)
+        check_recipe({**meta, **made_settings(meta)},
+                     {**expect, **run_settings(method, utd=utd, seed=seed, refine_iters=refine_iters, k=k, fill=fill)},
+                     out)
         state = torch.load(out / STATE_FILE, weights_only=False)
         agent.actor_opt.load_state_dict(state["actor_opt"])
         agent.critic_opt.load_state_dict(state["critic_opt"])

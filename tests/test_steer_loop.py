@@ -68,6 +68,9 @@ def test_online_steering_resumes_and_keeps_the_vla_frozen(toys, capsys):
     assert main(["steer", "--vla", str(run), "--method", "dsrl", "--task", "toy_storage", "--data", str(data),
                  "--out", str(out), "--episodes", "1"]) == 2
     assert "method='haf-steer'" in capsys.readouterr().err
+    for flag, value, message in (("--utd", "3", "utd=2"), ("--k", "4", "k=8"), ("--seed", "1", "seed=0")):
+        assert main([*args, flag, value]) == 2                      # a resume with other settings: refused
+        assert message in capsys.readouterr().err
     assert len((out / "episodes.jsonl").read_text().splitlines()) == 2
 
 
