@@ -222,10 +222,11 @@ def cmd_steer(args) -> int:
 def cmd_figure7(args) -> int:
     """The paper's Figure 7 grid (resumable)."""
     from .executor import resolve_backend
-    from .figure7 import METHOD_TITLES, run_figure7
+    from .figure7 import DEFAULT_TASKS, METHOD_TITLES, run_figure7
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    result = run_figure7(args.vla, _tasks_arg(args.tasks), args.out, methods=methods, seeds=parse_seeds(args.seeds),
+    tasks = list(DEFAULT_TASKS) if args.tasks is None else _tasks_arg(args.tasks)
+    result = run_figure7(args.vla, tasks, args.out, methods=methods, seeds=parse_seeds(args.seeds),
                          episodes=args.episodes, bc_steps=args.bc_steps, utd=args.utd, duration=args.duration,
                          data_root=args.data_root, workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
                          report_only=args.report, dart=args.dart, bc_holdout=args.bc_holdout)
@@ -437,8 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "evaluation on held-out seeds. Resumable: rerun the same command. Writes "
                                    "OUT/figure7.json, OUT/figure7.md and OUT/figure7.png.")
     p.add_argument("--vla", nargs="+", required=True, help="frozen VLAs as flow:RUN and/or haf:RUN")
-    p.add_argument("--tasks", default="toy_storage,basket_transfer",
-                   help="comma separated task names; default: toy_storage,basket_transfer (the paper's)")
+    p.add_argument("--tasks", help="comma separated task names; default: the paper's two, Toy Storage then "
+                                   "Basket Transfer")
     p.add_argument("--methods", default="base,dsrl,noise-bc,haf-steer",
                    help="comma separated, of base, dsrl, noise-bc, haf-steer; default: all four")
     p.add_argument("--seeds", default="100-109", help="evaluation seeds; default: 100-109 (10 held-out rollouts)")
