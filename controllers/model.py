@@ -45,6 +45,7 @@ class RobotModel:
         self.v_max = m.velocityLimit[6:].copy()
         self.damping = m.damping[6:].copy()
         self.q_nominal = self.nominal_configuration()
+        self._zero_v = np.zeros(self.nv)
 
     def _frame_names(self, spec: RobotSpec) -> list[str]:
         names = [spec.base_body, spec.torso_body, spec.head_body, spec.camera.frame]
@@ -73,12 +74,14 @@ class RobotModel:
         return q[7:]
 
     def update(self, q: np.ndarray, v: np.ndarray) -> None:
-        """All dynamics terms the QP needs at (q, v): M, h, Jacobians, drifts, CoM."""
-        pin.computeAllTerms(self.model, self.data, q, v)
-        pin.updateFramePlacements(self.model, self.data)
-        # Frame drifts (classical accelerations at zero ddq) use data.a from a zero-acceleration pass.
-        pin.forwardKinematics(self.model, self.data, q, v, np.zeros(self.nv))
-        pin.centerOfMass(self.model, self.data, q, v, np.zeros(self.nv))
+        """All dynamics terms the QP needs at (q, v): data.M, self.h, Jacobians, drifts, CoM."""
+        m, d = self.model, self.data
+        pin.crba(m, d, q, pin.Convention.WORLD)       # M, both triangles
+        self.h = pin.rnea(m, d, q, v, self._zero_v)   # h, and data.a at zero ddq: the frame drifts
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacements(m, d)
+        pin.jacobianCenterOfMass(m, d, q, False)
+        pin.centerOfMass(m, d, q, v, self._zero_v, False)
 
     def frame_pose(self, name: str) -> pin.SE3:
         return self.data.oMf[self.frame[name]]

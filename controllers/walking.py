@@ -13,6 +13,7 @@ middle) -> stand.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,11 +54,11 @@ class WalkingConfig:
 
 
 def _yaw_of(R: np.ndarray) -> float:
-    return float(np.arctan2(R[1, 0], R[0, 0]))
+    return math.atan2(R[1, 0], R[0, 0])
 
 
 def _mean_yaw(a: float, b: float) -> float:
-    return float(np.arctan2(np.sin(a) + np.sin(b), np.cos(a) + np.cos(b)))
+    return math.atan2(math.sin(a) + math.sin(b), math.cos(a) + math.cos(b))
 
 
 class WalkingPlanner:
@@ -99,7 +100,7 @@ class WalkingPlanner:
 
     # -- the state machine ----------------------------------------------------------------
     def wants_to_walk(self, move: np.ndarray) -> bool:
-        vx, vy, wz, _, walk = move
+        vx, vy, wz, _, walk = move.tolist()
         return walk >= 0.5 and max(abs(vx), abs(vy), abs(wz)) > self.cfg.move_threshold
 
     def update(self, t: float, move: np.ndarray, refs: QpReferences, heading_rate: float | None = None) -> None:
@@ -291,12 +292,11 @@ class WalkingPlanner:
     # -- references for the QP ------------------------------------------------------------
     def _stand_refs(self, refs: QpReferences) -> None:
         robot = self.robot
-        soles = [robot.frame_pose(f.sole_frame) for f in robot.spec.feet.values()]
-        refs.com_xy = 0.5 * (soles[0].translation[:2] + soles[1].translation[:2])
+        X_WL, X_WR = (robot.frame_pose(f.sole_frame) for f in robot.spec.feet.values())
+        refs.com_xy = 0.5 * (X_WL.translation[:2] + X_WR.translation[:2])
         refs.com_xy_vel = np.zeros(2)
         refs.com_xy_acc = np.zeros(2)
-        yaw = _mean_yaw(_yaw_of(soles[0].rotation), _yaw_of(soles[1].rotation))
-        refs.R_WB = _rotz(yaw)
+        refs.R_WB = _rotz(_mean_yaw(_yaw_of(X_WL.rotation), _yaw_of(X_WR.rotation)))
         refs.w_WB = np.zeros(3)
         for side in self.sides:
             refs.in_contact[side] = True
@@ -330,5 +330,5 @@ class WalkingPlanner:
 
 
 def _rotz(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -1,28 +1,27 @@
-"""Whole-body QP (TSID style) on OSQP: joint accelerations and foot-corner forces.
+"""Whole-body QP (TSID style): joint accelerations and foot-corner forces.
 
 Decision variables x = [ddq (nv), f (3 per sole corner, world frame)]. Constraints:
   * floating-base rows of  M ddq + h = S^T tau + Jc^T f  (equalities);
   * stance soles do not accelerate: J_F ddq + drift_F = -Kd v_F (6 rows per foot);
   * friction pyramids and normal-force bounds per corner, the upper bound ramped at switches;
   * torque limits on the actuated rows; joint position limits as acceleration bounds.
-Tasks are weighted least squares ||J ddq - b||^2. Torques are recovered from the solution.
-The sparsity pattern is fixed at set-up (structural zeros of M and the Jacobians only), so
-every tick is an OSQP value update plus a warm-started solve.
+Tasks are weighted least squares ||J ddq - b||^2, stacked into one Jacobian. Torques are
+recovered from the solution. The formulation writes values into preallocated dense arrays (a
+`QpProblem`) whose structural pattern is fixed at set-up; which solver runs it (OSQP by
+default, or a dense one) is a setting (`qp_solvers.QP_SOLVERS`).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import osqp
 import pinocchio as pin
-import scipy.sparse as sp
 
-from .model import RobotModel
-
-INF = 1e20
+from .model import LWA, RobotModel
+from .qp_solvers import INF, QpProblem, make_solver
 
 
 @dataclass
@@ -89,289 +88,242 @@ class QpResult:
     t_solve_us: float
 
 
-MAX_ITER_PRIM_RES = 0.05   # largest constraint violation accepted from an unconverged iterate
-
-
 class WholeBodyQP:
-    """Set up once for a robot; `solve(q, v, refs)` gives torques every control tick."""
+    """Set up once for a robot; `solve(q, v, refs)` gives torques every control tick.
 
-    def __init__(self, robot: RobotModel, weights: QpWeights | None = None, *, eps: float = 1e-4,
-                 max_iter: int = 4000):
+    Args:
+        robot: the Pinocchio model and its spec.
+        weights: task weights and gains.
+        solver: which QP solver runs the formulation (a name in `qp_solvers.QP_SOLVERS`).
+        solver_settings: overrides of that solver's default settings.
+    """
+
+    def __init__(self, robot: RobotModel, weights: QpWeights | None = None, *, solver: str = "osqp",
+                 solver_settings: dict | None = None):
         self.robot = robot
         self.w = weights or QpWeights()
         spec = robot.spec
         self.sides = list(spec.feet)
-        self.corners = np.array(spec.foot_corners())               # (4, 3) in the sole frame
-        self.nc = len(self.sides) * len(self.corners)
+        self.corners = np.array(spec.foot_corners())               # (nk, 3) in the sole frame
+        nf, nk = len(self.sides), len(self.corners)
         nv, na = robot.nv, robot.na
-        self.nv, self.na = nv, na
+        self.nv, self.na, self.nc = nv, na, nf * nk
         self.n = nv + 3 * self.nc
-        self.mu = spec.friction
-        self.fmax = spec.max_normal_force / len(self.corners)
-        self.fmin = spec.min_normal_force / len(self.corners)
-        # Row blocks of A.
-        self.r_dyn = slice(0, 6)
-        self.r_contact = slice(6, 6 + 6 * len(self.sides))
-        r = self.r_contact.stop
-        self.r_tau = slice(r, r + na); r += na
-        self.r_lim = slice(r, r + na); r += na
-        self.r_fric = slice(r, r + 5 * self.nc); r += 5 * self.nc
-        self.m = r
-        nk = 3 * len(self.corners)  # force variables of one sole
-        self.force_cols = {side: nv + nk * k + np.arange(nk) for k, side in enumerate(self.sides)}
+        self.fmax = spec.max_normal_force / nk
+        self.fmin = spec.min_normal_force / nk
+        # Rows of A: the dynamics M ddq - Jc^T f (6 floating-base equalities, then the actuated rows
+        # bounded by the torque limits), the sole constraints (6 a foot), friction pyramids (4 a corner).
+        self.r_tau = slice(6, nv)
+        self.r_contact = slice(nv, nv + 6 * nf)
+        self.r_fric = slice(self.r_contact.stop, self.r_contact.stop + 4 * self.nc)
+        self.m = self.r_fric.stop
+        self.i_fz = nv + 3 * np.arange(self.nc) + 2                  # normal-force variables
+        self.prob = QpProblem.zeros(self.n, self.m, np.concatenate([np.arange(6, nv), self.i_fz]))
+        self._frames = [robot.frame[f.sole_frame] for f in spec.feet.values()]
+        self._base = robot.frame[spec.base_body]
+        # Per-tick scratch: sole Jacobians and rotations, the stacked task rows (CoM xy, pelvis
+        # orientation, pelvis height, then a 6D task per swinging foot).
+        self._J_F = np.zeros((nf, 6, nv))
+        self._R_WF = np.zeros((nf, 3, 3))
+        self._S_corner = np.array([pin.skew(c) for c in self.corners])[None]   # (1, nk, 3, 3)
+        self._Jt = np.zeros((6 + 6 * nf, nv))
+        self._bt = np.zeros(6 + 6 * nf)
+        self._wt = np.zeros(6 + 6 * nf)
+        w = self.w
+        self._wt[:6] = [w.com_w, w.com_w, w.base_rot_w, w.base_rot_w, w.base_rot_w, w.pelvis_height_w]
+        self._posture_diag = np.full(na, w.posture_w)
+        self._posture_kp_w, self._posture_kd_w = w.posture_w * w.posture_kp, w.posture_w * w.kd(w.posture_kp)
+        self._diag_a = (np.arange(6, nv) * (self.n + 1))              # flat indices into H
+        self._diag_v = (np.arange(nv) * (self.n + 1))
         self._build_pattern()
-        self.solver = osqp.OSQP()
-        self.solver.setup(self.P0, np.zeros(self.n), self.A0, -np.ones(self.m), np.ones(self.m),
-                          verbose=False, eps_abs=eps, eps_rel=eps, max_iter=max_iter, polishing=False,
-                          warm_starting=True, adaptive_rho=True, check_termination=10, scaling=0)
+        self.solver = make_solver(solver, **(solver_settings or {}))
+        self.solver.setup(self.prob)
         self.failures = 0
         self.relaxed_solves = 0       # ticks that needed the joint-limit rows relaxed
-        self.max_iter_solves = 0      # ticks that used a max-iteration iterate (tiny residual)
         self.last_tau = np.zeros(na)
-        self._H = np.zeros((self.n, self.n))
-        self._diag_a, self._diag_v = np.arange(6, nv), np.arange(nv)
-        self._diag_f = np.arange(nv, self.n)
-        self._fz_rows = [self.r_fric.start + 5 * len(self.corners) * k + 4 + 5 * np.arange(len(self.corners))
-                         for k in range(len(self.sides))]
-        self._g = np.zeros(self.n)
 
-    # -- sparsity -------------------------------------------------------------------------
-    def _structural_masks(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """Entries of M and of each sole Jacobian that can be non-zero (union over random states)."""
+    @property
+    def solver_name(self) -> str:
+        return self.solver.name
+
+    @property
+    def max_iter_solves(self) -> int:
+        """Ticks that used an unconverged iterate with a tiny residual (OSQP only)."""
+        return self.solver.max_iter_solves
+
+    # -- set-up ---------------------------------------------------------------------------
+    def _structural_masks(self) -> tuple[np.ndarray, np.ndarray]:
+        """Entries of M and of the sole Jacobians that can be non-zero (union over random states)."""
         rng = np.random.default_rng(0)
         model, data = self.robot.model, self.robot.data
         m_mask = np.zeros((self.nv, self.nv), bool)
-        jf = {side: np.zeros((6, self.nv), bool) for side in self.sides}
+        jf = np.zeros((len(self.sides), 6, self.nv), bool)
         for _ in range(3):
             q = pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))
             q[3:7] = pin.Quaternion(pin.SE3.Random().rotation).coeffs()
-            v = rng.standard_normal(self.nv)
-            self.robot.update(q, v)
-            self._m_full = bool(np.allclose(data.M, data.M.T))  # computeAllTerms fills both triangles
-            M = np.triu(data.M) + np.triu(data.M, 1).T
-            m_mask |= np.abs(M) > 0
-            for side, foot in self.robot.spec.feet.items():
-                jf[side] |= np.abs(self.robot.frame_jacobian(foot.sole_frame)) > 0
+            self.robot.update(q, rng.standard_normal(self.nv))
+            if not np.allclose(data.M, data.M.T):
+                raise RuntimeError("this Pinocchio fills one triangle of M only; the QP needs both")
+            m_mask |= np.abs(data.M) > 0
+            for k, frame in enumerate(self._frames):
+                jf[k] |= np.abs(pin.getFrameJacobian(model, data, frame, LWA)) > 0
         return m_mask, jf
 
     def _build_pattern(self) -> None:
-        nv, na = self.nv, self.na
-        m_mask, foot_masks = self._structural_masks()
-        # P: dense ddq block (tasks couple everything), diagonal force block.
-        P = np.zeros((self.n, self.n), bool)
-        P[:nv, :nv] = True
-        P[nv:, nv:] = np.eye(3 * self.nc, dtype=bool)
-        P = np.triu(P)
-        A = np.zeros((self.m, self.n), bool)
-        A[self.r_dyn, :nv] = m_mask[:6]
-        A[self.r_tau, :nv] = m_mask[6:]
-        for k, side in enumerate(self.sides):
-            cols = self.force_cols[side]
-            foot_cols = foot_masks[side].any(axis=0)
-            A[self.r_dyn, cols] = True
-            A[self.r_tau, cols] = np.repeat(foot_cols[6:, None], len(cols), axis=1)
-            A[6 + 6 * k: 12 + 6 * k, :nv] = foot_masks[side]
-        A[self.r_lim, 6:nv] = np.eye(na, dtype=bool)
+        nv, nk, prob = self.nv, len(self.corners), self.prob
+        m_mask, jf = self._structural_masks()
+        prob.H_mask[:nv, :nv] = True                                 # tasks couple every ddq
+        prob.H_mask[nv:, nv:] = np.eye(3 * self.nc, dtype=bool)
+        prob.H[nv:, nv:] = self.w.force_w * np.eye(3 * self.nc)
+        A = prob.A_mask
+        A[:nv, :nv] = m_mask
+        for k in range(len(self.sides)):
+            cols = nv + 3 * nk * k + np.arange(3 * nk)
+            A[:6, cols] = True
+            A[6:nv, cols] = jf[k].any(axis=0)[6:, None]
+            A[nv + 6 * k: nv + 6 * k + 6, :nv] = jf[k]
+        # Friction pyramids are constant: +-fx - mu fz <= 0, +-fy - mu fz <= 0.
+        mu = self.robot.spec.friction
         for c in range(self.nc):
-            fx, fy, fz = nv + 3 * c, nv + 3 * c + 1, nv + 3 * c + 2
-            rows = self.r_fric.start + 5 * c + np.arange(5)
-            A[rows[0], [fx, fz]] = True
-            A[rows[1], [fx, fz]] = True
-            A[rows[2], [fy, fz]] = True
-            A[rows[3], [fy, fz]] = True
-            A[rows[4], fz] = True
-        self.P_mask, self.A_mask = P, A
-        # CSC order of the pattern entries, to scatter dense values into OSQP's data arrays.
-        Pc = sp.csc_matrix(P.astype(float))
-        Ac = sp.csc_matrix(A.astype(float))
-        self.P_idx = self._csc_index(Pc)
-        self.A_idx = self._csc_index(Ac)
-        self.P0 = sp.csc_matrix((np.ones(Pc.nnz), Pc.indices, Pc.indptr), shape=P.shape)
-        self.A0 = sp.csc_matrix((np.ones(Ac.nnz), Ac.indices, Ac.indptr), shape=A.shape)
-        self.A_dense = np.zeros((self.m, self.n))
-        self.l = np.zeros(self.m)
-        self.u = np.zeros(self.m)
-        # Friction rows are constant: fx - mu fz <= 0, -fx - mu fz <= 0, same for y, fz bounds.
-        for c in range(self.nc):
-            fx, fy, fz = nv + 3 * c, nv + 3 * c + 1, nv + 3 * c + 2
-            r0 = self.r_fric.start + 5 * c
-            self.A_dense[r0, [fx, fz]] = [1, -self.mu]
-            self.A_dense[r0 + 1, [fx, fz]] = [-1, -self.mu]
-            self.A_dense[r0 + 2, [fy, fz]] = [1, -self.mu]
-            self.A_dense[r0 + 3, [fy, fz]] = [-1, -self.mu]
-            self.A_dense[r0 + 4, fz] = 1.0
-            self.l[r0:r0 + 4] = -INF
-            self.u[r0:r0 + 4] = 0.0
-        self.A_dense[self.r_lim, 6:nv] = np.eye(na)
-
-    @staticmethod
-    def _csc_index(M: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray]:
-        cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
-        return M.indices.copy(), cols
+            fx, fy, fz = nv + 3 * c + np.arange(3)
+            r = self.r_fric.start + 4 * c
+            for i, (col, sign) in enumerate(((fx, 1), (fx, -1), (fy, 1), (fy, -1))):
+                prob.A[r + i, [col, fz]] = [sign, -mu]
+                A[r + i, [col, fz]] = True
+        prob.l[self.r_fric], prob.u[self.r_fric] = -INF, 0.0
 
     # -- the tick -------------------------------------------------------------------------
     def solve(self, q: np.ndarray, v: np.ndarray, refs: QpReferences, *, model_updated: bool = False) -> QpResult:
         """One tick. Pass model_updated=True when robot.update(q, v) was already called."""
         t0 = time.perf_counter()
-        robot, w = self.robot, self.w
+        robot, w, prob = self.robot, self.w, self.prob
         if not model_updated:
             robot.update(q, v)
-        data = robot.data
-        M = data.M if self._m_full else np.triu(data.M) + np.triu(data.M, 1).T
-        h = data.nle
+        model, data = robot.model, robot.data
         t1 = time.perf_counter()
+        nv, nf = self.nv, len(self.sides)
+        Jt, bt, wt = self._Jt, self._bt, self._wt
 
-        nv, na = self.nv, self.na
-        rows_J: list[np.ndarray] = []   # stacked task Jacobians (only tasks with dense rows)
-        rows_b: list[np.ndarray] = []
-        rows_w: list[np.ndarray] = []
-
-        def add_task(J: np.ndarray, b: np.ndarray, weight: float) -> None:
-            rows_J.append(J)
-            rows_b.append(b)
-            rows_w.append(np.full(len(b), weight))
-
-        # CoM (horizontal).
-        c, dc, c_drift = robot.com()
+        # CoM (horizontal), pelvis orientation and height.
+        c, dc = data.com[0], data.vcom[0]
         kd = w.kd(w.com_kp)
-        a_com = refs.com_xy_acc + w.com_kp * (refs.com_xy - c[:2]) + kd * (refs.com_xy_vel - dc[:2])
-        add_task(data.Jcom[:2], a_com - c_drift[:2], w.com_w)
-        # Pelvis orientation and height.
-        base = robot.spec.base_body
-        J_B = robot.frame_jacobian(base)
-        X_WB = robot.frame_pose(base)
-        V_B = robot.frame_velocity(base)
-        drift_B = robot.frame_drift(base)
-        e_rot = pin.log3(refs.R_WB @ X_WB.rotation.T)
-        a_rot = w.base_rot_kp * e_rot + w.kd(w.base_rot_kp) * (refs.w_WB - V_B[3:])
-        add_task(J_B[3:], a_rot - drift_B[3:], w.base_rot_w)
-        a_z = w.pelvis_height_kp * (refs.pelvis_z - X_WB.translation[2]) \
-            + w.kd(w.pelvis_height_kp) * (refs.pelvis_vz - V_B[2])
-        add_task(J_B[2:3], np.array([a_z - drift_B[2]]), w.pelvis_height_w)
+        Jt[0:2] = data.Jcom[:2]
+        bt[0:2] = refs.com_xy_acc + w.com_kp * (refs.com_xy - c[:2]) + kd * (refs.com_xy_vel - dc[:2]) \
+            - data.acom[0][:2]
+        J_B = pin.getFrameJacobian(model, data, self._base, LWA)
+        X_WB = data.oMf[self._base]
+        V_B = pin.getFrameVelocity(model, data, self._base, LWA).vector
+        drift_B = pin.getFrameClassicalAcceleration(model, data, self._base, LWA).vector
+        Jt[2:5] = J_B[3:]
+        Jt[5] = J_B[2]
+        bt[2:5] = w.base_rot_kp * pin.log3(refs.R_WB @ X_WB.rotation.T) \
+            + w.kd(w.base_rot_kp) * (refs.w_WB - V_B[3:]) - drift_B[3:]
+        bt[5] = w.pelvis_height_kp * (refs.pelvis_z - X_WB.translation[2]) \
+            + w.kd(w.pelvis_height_kp) * (refs.pelvis_vz - V_B[2]) - drift_B[2]
 
-        # Contacts: corner Jacobians once per foot, sole constraints or swing tasks.
-        A, l, u = self.A_dense, self.l, self.u
-        Jc_all = []
-        for k, (side, foot) in enumerate(robot.spec.feet.items()):
-            cols = self.force_cols[side]
-            frame = foot.sole_frame
-            J_F = robot.frame_jacobian(frame)
-            R_WF = robot.frame_pose(frame).rotation
-            r = self.corners @ R_WF.T                           # corner offsets in world
-            Jl, Ja = J_F[:3], J_F[3:]
-            Jc = np.empty((len(r), 3, nv))                          # J_lin - [r]x J_ang per corner
-            Jc[:, 0] = Jl[0] - (r[:, 1, None] * Ja[2] - r[:, 2, None] * Ja[1])
-            Jc[:, 1] = Jl[1] - (r[:, 2, None] * Ja[0] - r[:, 0, None] * Ja[2])
-            Jc[:, 2] = Jl[2] - (r[:, 0, None] * Ja[1] - r[:, 1, None] * Ja[0])
-            Jc = Jc.reshape(-1, nv)
-            Jc_all.append(Jc)
-            A[self.r_dyn, cols] = -Jc[:, :6].T
-            A[self.r_tau, cols] = -Jc[:, 6:].T
-            rows = slice(6 + 6 * k, 12 + 6 * k)
-            A[rows, :nv] = J_F
+        # Soles: contact constraints with force bounds, or a swing task.
+        J_F, R_WF = self._J_F, self._R_WF
+        l, u, lb, ub = prob.l, prob.u, prob.lb, prob.ub
+        nk = len(self.corners)
+        for k, side in enumerate(self.sides):
+            frame = self._frames[k]
+            J_F[k] = pin.getFrameJacobian(model, data, frame, LWA)
+            X_WF = data.oMf[frame]
+            R_WF[k] = X_WF.rotation
+            V_F = pin.getFrameVelocity(model, data, frame, LWA).vector
+            drift_F = pin.getFrameClassicalAcceleration(model, data, frame, LWA).vector
+            rows = slice(nv + 6 * k, nv + 6 * k + 6)
+            task = slice(6 + 6 * k, 12 + 6 * k)
             in_contact = refs.in_contact.get(side, True)
-            V_F = robot.frame_velocity(frame)
-            drift_F = robot.frame_drift(frame)
+            pose = None if in_contact else refs.foot_pose.get(side)
             if in_contact:
                 l[rows] = u[rows] = -drift_F - w.contact_kd * V_F
             else:
                 l[rows], u[rows] = -INF, INF
-                pose = refs.foot_pose.get(side)
-                if pose is not None:
-                    X_WF_ref, V_ref, A_ref = pose
-                    X_WF = robot.frame_pose(frame)
-                    err = np.concatenate([X_WF_ref.translation - X_WF.translation,
-                                          pin.log3(X_WF_ref.rotation @ X_WF.rotation.T)])
-                    a_F = A_ref + w.foot_kp * err + w.kd(w.foot_kp) * (V_ref - V_F)
-                    add_task(J_F, a_F - drift_F, w.foot_w)
+            if pose is None:
+                wt[task] = 0.0
+            else:
+                X_WF_ref, V_ref, A_ref = pose
+                err = np.concatenate([X_WF_ref.translation - X_WF.translation,
+                                      pin.log3(X_WF_ref.rotation @ X_WF.rotation.T)])
+                Jt[task] = J_F[k]
+                bt[task] = A_ref + w.foot_kp * err + w.kd(w.foot_kp) * (V_ref - V_F) - drift_F
+                wt[task] = w.foot_w
             scale = refs.force_scale.get(side, 1.0 if in_contact else 0.0)
-            fz_rows = self._fz_rows[k]
-            l[fz_rows] = self.fmin * scale if scale >= 1.0 else 0.0
-            u[fz_rows] = self.fmax * scale
-        Jc_all = np.vstack(Jc_all)
+            fz = self.i_fz[nk * k: nk * (k + 1)]
+            lb[fz] = self.fmin * scale if scale >= 1.0 else 0.0
+            ub[fz] = self.fmax * scale
+        # Corner Jacobians, all at once: J_lin - [R c]x J_ang = J_lin - R [c]x R^T J_ang.
+        T = np.matmul(R_WF.transpose(0, 2, 1), J_F[:, 3:])[:, None]          # (nf, 1, 3, nv)
+        Jc = (J_F[:, None, :3] - np.matmul(R_WF[:, None], np.matmul(self._S_corner, T))).reshape(-1, nv)
 
-        J = np.vstack(rows_J)
-        b = np.concatenate(rows_b)
-        W = np.concatenate(rows_w)
-        WJ = J.T * W
-        H = self._H
-        H[:nv, :nv] = WJ @ J
-        g = self._g
-        g[:nv] = -(WJ @ b)
-        # Joint-space tasks are diagonal: commanded joints and the posture regulariser.
+        # Cost: the stacked tasks in one product, plus the diagonal joint-space terms.
+        H, g = prob.H, prob.g
+        WJ = Jt.T * wt
+        H[:nv, :nv] = WJ @ Jt
+        g[:nv] = -(WJ @ bt)
         qa, va = q[7:], v[6:]
-        diag = np.full(na, w.posture_w)
         q_post = refs.q_posture if refs.q_posture is not None else robot.q_nominal[7:]
-        rhs = w.posture_w * (w.posture_kp * (q_post - qa) - w.kd(w.posture_kp) * va)
+        diag = self._posture_diag.copy()
+        rhs = self._posture_kp_w * (q_post - qa) - self._posture_kd_w * va
         if refs.q_ref is not None:
-            kp = refs.joint_kp if refs.joint_kp is not None else np.full(na, w.joint_kp)
+            kp = refs.joint_kp if refs.joint_kp is not None else w.joint_kp
             a_ref = refs.a_ref if refs.a_ref is not None else 0.0
             v_ref = refs.v_ref if refs.v_ref is not None else 0.0
-            a_j = np.clip(a_ref + kp * (refs.q_ref - qa) + 2.0 * np.sqrt(kp) * (v_ref - va),
-                          -w.joint_acc_max, w.joint_acc_max)
-            wj = refs.joint_w if refs.joint_w is not None else np.full(na, w.joint_w)
-            diag = diag + wj
-            rhs = rhs + wj * a_j
-        H[self._diag_a, self._diag_a] += diag
+            a_j = a_ref + kp * (refs.q_ref - qa) + 2.0 * np.sqrt(kp) * (v_ref - va)
+            a_j = np.minimum(np.maximum(a_j, -w.joint_acc_max), w.joint_acc_max)
+            wj = refs.joint_w if refs.joint_w is not None else w.joint_w
+            diag += wj
+            rhs += wj * a_j
+        Hf = H.reshape(-1)
+        Hf[self._diag_a] += diag
+        Hf[self._diag_v] += w.ddq_reg_w
         g[6:nv] -= rhs
-        H[self._diag_v, self._diag_v] += w.ddq_reg_w
-        H[self._diag_f, self._diag_f] = w.force_w
 
-        # Dynamics and torque-limit rows.
-        A[self.r_dyn, :nv] = M[:6]
-        A[self.r_tau, :nv] = M[6:]
-        l[self.r_dyn] = u[self.r_dyn] = -h[:6]
+        # Dynamics rows (floating base = 0, actuated within the torque limits), joint limits.
+        A = prob.A
+        A[:nv, :nv] = data.M
+        A[:nv, nv:] = -Jc.T
+        A[self.r_contact, :nv] = J_F.reshape(-1, nv)
+        h = robot.h
+        l[:6] = u[:6] = -h[:6]
         tau_bias = h[6:] + robot.damping * va
         l[self.r_tau] = -robot.torque_limit - tau_bias
         u[self.r_tau] = robot.torque_limit - tau_bias
-        # Joint limits as acceleration bounds over a short horizon.
-        hz = w.limit_horizon_s
+        hz, amax = w.limit_horizon_s, w.max_joint_acc
         drift = qa + va * hz
-        lo = np.clip((2.0 / hz**2) * (robot.q_min - drift), -w.max_joint_acc, w.max_joint_acc)
-        hi = np.clip((2.0 / hz**2) * (robot.q_max - drift), -w.max_joint_acc, w.max_joint_acc)
-        l[self.r_lim] = np.minimum(lo, hi)   # beyond a limit both bounds agree: brake back inside
-        u[self.r_lim] = hi
+        lo = np.minimum(np.maximum((2.0 / hz**2) * (robot.q_min - drift), -amax), amax)
+        hi = np.minimum(np.maximum((2.0 / hz**2) * (robot.q_max - drift), -amax), amax)
+        np.minimum(lo, hi, out=lb[6:nv])   # beyond a limit both bounds agree: brake back inside
+        ub[6:nv] = hi
 
-        Px = H[self.P_idx]
-        Ax = A[self.A_idx]
         t2 = time.perf_counter()
-        self.solver.update(q=g, l=l, u=u, Px=Px, Ax=Ax)
-        res = self.solver.solve(raise_error=False)
-        ok = res.info.status in ("solved", "solved inaccurate") and res.x is not None and bool(np.all(np.isfinite(res.x)))
-        if not ok:
+        sol = self.solver.solve(prob)
+        if not sol.ok:
             # A joint racing to its limit may need more braking than the torque bounds allow: retry
-            # with the joint-limit rows relaxed (the simulator still enforces the limits).
+            # with the joint-limit bounds relaxed (the simulator still enforces the limits).
             self.relaxed_solves += 1
-            l2, u2 = l.copy(), u.copy()
-            l2[self.r_lim], u2[self.r_lim] = -INF, INF
-            self.solver.update(l=l2, u=u2)
-            res = self.solver.solve(raise_error=False)
+            lb[6:nv], ub[6:nv] = -INF, INF
+            sol = self.solver.solve(prob)
         t3 = time.perf_counter()
 
-        status = res.info.status
-        x = res.x
-        ok = status in ("solved", "solved inaccurate") and x is not None and bool(np.all(np.isfinite(x)))
-        if not ok and status == "maximum iterations reached" and x is not None and res.info.prim_res < MAX_ITER_PRIM_RES:
-            # Slow ADMM convergence (a badly conditioned instant), not infeasibility: the iterate
-            # satisfies the constraints to within MAX_ITER_PRIM_RES; use it and count it.
-            ok = bool(np.all(np.isfinite(x)))
-            self.max_iter_solves += ok
+        ok, x = sol.ok, sol.x
+        if ok:
+            tau = A[self.r_tau] @ x + tau_bias
+            ok = math.isfinite(tau.sum())
         if ok:
             ddq, f = x[:nv], x[nv:]
-            tau = M[6:] @ ddq + tau_bias - Jc_all[:, 6:].T @ f
-            ok = bool(np.all(np.isfinite(tau)))
-        if ok:
-            tau = np.clip(tau, -robot.torque_limit, robot.torque_limit)
+            tau = np.minimum(np.maximum(tau, -robot.torque_limit), robot.torque_limit)
             self.last_tau = tau
         else:
             self.failures += 1
             ddq, f = np.zeros(nv), np.zeros(3 * self.nc)
             tau = self.fallback_torque(v)
-        return QpResult(tau=tau, ddq=ddq, forces=f.reshape(-1, 3), ok=ok, status=status,
-                        iterations=res.info.iter, t_model_us=(t1 - t0) * 1e6,
+        return QpResult(tau=tau, ddq=ddq, forces=f.reshape(-1, 3), ok=ok, status=sol.status,
+                        iterations=sol.iterations, t_model_us=(t1 - t0) * 1e6,
                         t_assembly_us=(t2 - t1) * 1e6, t_solve_us=(t3 - t2) * 1e6)
 
     def fallback_torque(self, v: np.ndarray) -> np.ndarray:
-        """Safe output when OSQP fails: the last good torques plus joint damping, clamped."""
+        """Safe output when the solver fails: the last good torques plus joint damping, clamped."""
         tau = self.last_tau - 5.0 * v[6:]
         return np.clip(np.nan_to_num(tau), -self.robot.torque_limit, self.robot.torque_limit)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import os
 import time
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
 from .plant import PlantConfig
+from .report import print_rows
 
 
 def _stats(samples_s: list[float]) -> dict:
@@ -28,38 +31,165 @@ def recorded_controller_inputs(robot_name: str, scenario: str = "upper_body", du
     return bundle.handles.robot, bundle.layout, bundle.wbc_system.inputs
 
 
-def bench_wbc(robot_name: str = "talos", ticks: int = 2000, scenario: str = "upper_body") -> dict:
-    """QP tick (model update, assembly, OSQP solve) vs Pinocchio's computeAllTerms on the same states.
+def _replay(robot, layout, inputs, solver: str) -> dict:
+    """Replay recorded controller inputs in order through a fresh controller (warm starts as in
+    simulation); per-tick wall time and its split."""
+    from controllers.controller import ControllerConfig, WholeBodyController
 
-    The states are those a closed-loop run of `scenario` fed to the controller, replayed in order
-    through a fresh controller, so warm starts behave as in simulation.
-    """
-    from controllers.controller import WholeBodyController
-
-    robot, layout, inputs = recorded_controller_inputs(robot_name, scenario, duration=ticks * 0.002)
-    controller = WholeBodyController(robot, layout)
+    controller = WholeBodyController(robot, layout, ControllerConfig(qp_solver=solver))
     controller.reset(inputs[0][0])
-    tick, model, assembly, solve, cat, iters = [], [], [], [], [], []
-    for q, v, cmd in inputs:
+    tick, model, assembly, solve, iters = [], [], [], [], []
+    for k, (q, v, cmd) in enumerate(inputs):
         t0 = time.perf_counter()
-        controller.step(q, v, cmd)
+        controller.step(q, v, cmd, k * controller.config.dt)
         tick.append(time.perf_counter() - t0)
         r = controller.last_result
         model.append(r.t_model_us * 1e-6)
         assembly.append(r.t_assembly_us * 1e-6)
         solve.append(r.t_solve_us * 1e-6)
         iters.append(r.iterations)
+    return {"tick": tick, "model_update": model, "qp_assembly": assembly, "qp_solve": solve, "iterations": iters,
+            "failures": controller.qp.failures, "n": controller.qp.n, "m": controller.qp.m}
+
+
+def tsid_anchor_tick(tsid_python: str, script: str | None = None) -> dict:
+    """Run the TSID anchor (its own virtual environment) once; its median tick and solve in us."""
+    import re
+    import subprocess
+
+    from .paths import REPO_ROOT
+
+    script = Path(script) if script else REPO_ROOT.parent / "shared" / "anchors" / "tsid_talos_tick.py"
+    if not script.is_file():
+        raise FileNotFoundError(f"--tsid-script: no TSID anchor script at {script}")
+    if not Path(tsid_python).is_file():
+        raise FileNotFoundError(f"--tsid-python: no Python interpreter at {tsid_python}")
+    site = subprocess.run([tsid_python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                          check=True, capture_output=True, text=True).stdout.strip()
+    env = dict(os.environ, ERD_ROBOTS=str(Path(site) / "cmeel.prefix" / "share" / "example-robot-data" / "robots"))
+    out = subprocess.run([tsid_python, str(script)], check=True, capture_output=True, text=True, env=env,
+                         timeout=300).stdout
+    m = re.search(r"TSID tick median us ([0-9.]+) p99 ([0-9.]+) solve median ([0-9.]+)", out)
+    if m is None:
+        raise RuntimeError(f"the TSID anchor printed no tick line:\n{out}")
+    return {"tick_median_us": float(m.group(1)), "tick_p99_us": float(m.group(2)),
+            "solve_median_us": float(m.group(3))}
+
+
+def bench_wbc(robot_name: str = "talos", ticks: int = 2000, scenario: str = "upper_body",
+              solvers: list[str] | None = None, rounds: int = 3, tsid_python: str | None = None,
+              tsid_script: str | None = None) -> dict:
+    """QP tick (model update, assembly, solve) per solver vs Pinocchio's computeAllTerms on the same
+    states and, when `tsid_python` is given, vs TSID's C++ tick measured right before and after.
+
+    The states are those a closed-loop run of `scenario` fed to the controller, replayed in order
+    through a fresh controller per solver, `rounds` times in turn so that load drifts hit all alike.
+    """
+    from controllers.qp_solvers import installed_solvers
+
+    solvers = solvers or installed_solvers()
+    robot, layout, inputs = recorded_controller_inputs(robot_name, scenario, duration=ticks * 0.002)
+    tsid_before = tsid_anchor_tick(tsid_python, tsid_script) if tsid_python else None
+    runs: dict[str, list[dict]] = {name: [] for name in solvers}
+    for _ in range(rounds):
+        for name in solvers:
+            runs[name].append(_replay(robot, layout, inputs, name))
+    cat = []
+    for q, v, _ in inputs:
         t1 = time.perf_counter()
         pin.computeAllTerms(robot.model, robot.data, q, v)
         cat.append(time.perf_counter() - t1)
-    out = {
-        "robot": robot_name, "states_from": f"closed-loop {scenario}", "qp_variables": controller.qp.n,
-        "qp_constraints": controller.qp.m, "tick": _stats(tick), "model_update": _stats(model),
-        "qp_assembly": _stats(assembly), "osqp_solve": _stats(solve),
-        "osqp_iterations_median": float(np.median(iters)),
-        "pinocchio_computeAllTerms": _stats(cat), "failures": controller.qp.failures,
-    }
-    out["ratio_tick_to_computeAllTerms"] = out["tick"]["median_us"] / out["pinocchio_computeAllTerms"]["median_us"]
+    tsid_after = tsid_anchor_tick(tsid_python, tsid_script) if tsid_python else None
+    first = runs[solvers[0]][0]
+    out = {"robot": robot_name, "states_from": f"closed-loop {scenario}", "ticks": len(inputs), "rounds": rounds,
+           "qp_variables": first["n"], "qp_constraint_rows": first["m"],
+           "pinocchio_computeAllTerms": _stats(cat), "solvers": {}}
+    for name, rs in runs.items():
+        cat_all = {k: [x for r in rs for x in r[k]] for k in ("tick", "model_update", "qp_assembly", "qp_solve")}
+        row = {k: _stats(v) for k, v in cat_all.items()}
+        row["iterations_median"] = float(np.median([i for r in rs for i in r["iterations"]]))
+        row["failures"] = int(sum(r["failures"] for r in rs))
+        row["ratio_tick_to_computeAllTerms"] = row["tick"]["median_us"] / out["pinocchio_computeAllTerms"]["median_us"]
+        out["solvers"][name] = row
+    if tsid_python:
+        tsid_tick = 0.5 * (tsid_before["tick_median_us"] + tsid_after["tick_median_us"])
+        out["tsid"] = {"before": tsid_before, "after": tsid_after, "tick_median_us": tsid_tick}
+        for name, row in out["solvers"].items():
+            row["ratio_tick_to_tsid"] = row["tick"]["median_us"] / tsid_tick
+    return out
+
+
+def recorded_qps(robot_name: str = "talos", scenarios=("upper_body", "walk_forward"), duration: float = 4.0):
+    """The QPs (copies of every array) that the default controller solved in closed-loop runs."""
+    from controllers.controller import WholeBodyController
+
+    captured, pattern = {}, None
+    for scenario in scenarios:
+        robot, layout, inputs = recorded_controller_inputs(robot_name, scenario, duration=duration)
+        controller = WholeBodyController(robot, layout)
+        solve, probs = controller.qp.solver.solve, []
+
+        def grab(prob, solve=solve, probs=probs):
+            probs.append([a.copy() for a in (prob.H, prob.g, prob.A, prob.l, prob.u, prob.lb, prob.ub)])
+            return solve(prob)
+
+        controller.qp.solver.solve = grab
+        for k, (q, v, cmd) in enumerate(inputs):
+            controller.step(q, v, cmd, k * controller.config.dt)
+        captured[scenario] = probs
+        pattern = controller.qp.prob, controller.qp.r_tau
+    return captured, pattern
+
+
+# Settings compared by `bench qp`: the defaults before the speed-up, then the candidates measured.
+OSQP_CANDIDATES = {
+    "eps 1e-4, checks every 10 (before)": dict(eps_abs=1e-4, eps_rel=1e-4, check_termination=10,
+                                               adaptive_rho_interval=0),
+    "eps 1e-4, checks every 5, rho every 5": dict(eps_abs=1e-4, eps_rel=1e-4),
+    "eps 1e-3, checks every 5, rho auto": dict(adaptive_rho_interval=0),
+    "eps 1e-3, checks every 5, rho every 10": dict(adaptive_rho_interval=10),
+    "eps 1e-3, checks every 5, rho every 5 (default)": dict(),
+    "eps 1e-3, checks every 5, rho every 5, scaling 10": dict(scaling=10),
+    "eps 1e-3, checks every 5, fixed rho 0.1": dict(adaptive_rho=False, rho=0.1),
+    "eps 1e-3, checks every 5, rho every 5, polished": dict(polishing=True),
+}
+
+
+def bench_qp(robot_name: str = "talos", duration: float = 3.0) -> dict:
+    """Solvers and OSQP settings on the QPs of closed-loop runs (standing with upper-body motion,
+    walking): time per solve, iterations, and the torque error against DAQP solved tightly."""
+    from controllers.qp_solvers import QpProblem, installed_solvers, make_solver
+
+    captured, (proto, r_tau) = recorded_qps(robot_name, duration=duration)
+    variants = [(f"osqp: {label}", "osqp", st) for label, st in OSQP_CANDIDATES.items()]
+    variants += [(name, name, {}) for name in installed_solvers() if name != "osqp"]
+    out = {"robot": robot_name, "scenarios": list(captured), "qps_per_scenario": len(next(iter(captured.values()))),
+           "reference": "daqp, primal_tol 1e-9", "variants": {}}
+    for scenario, probs in captured.items():
+        prob = QpProblem(*[a.copy() for a in probs[0]], proto.H_mask, proto.A_mask, proto.bounded)
+        solvers = [make_solver("daqp", primal_tol=1e-9)] + [make_solver(name, **st) for _, name, st in variants]
+        for s in solvers:
+            s.setup(prob)
+        n = len(probs)
+        times, iters = np.zeros((n, len(solvers))), np.zeros((n, len(solvers)))
+        taus, ok = np.full((n, len(solvers), r_tau.stop - r_tau.start), np.nan), np.zeros((n, len(solvers)), bool)
+        for i, arrays in enumerate(probs):
+            for dst, src in zip((prob.H, prob.g, prob.A, prob.l, prob.u, prob.lb, prob.ub), arrays):
+                dst[...] = src
+            for j, s in enumerate(solvers):       # interleaved: load drifts hit every variant alike
+                t0 = time.perf_counter()
+                sol = s.solve(prob)
+                times[i, j] = time.perf_counter() - t0
+                iters[i, j], ok[i, j] = sol.iterations, sol.ok
+                if sol.ok:
+                    taus[i, j] = prob.A[r_tau] @ sol.x
+        for j, (label, _, _) in enumerate(variants, start=1):
+            err = np.abs(taus[:, j] - taus[:, 0]).max(axis=1)
+            row = out["variants"].setdefault(label, {})
+            row[scenario] = {"solve": _stats(times[:, j]), "iterations_median": float(np.median(iters[:, j])),
+                             "failures": int((~ok[:, j]).sum()),
+                             "torque_error_median_Nm": float(np.nanmedian(err)),
+                             "torque_error_p99_Nm": float(np.nanpercentile(err, 99))}
     return out
 
 
@@ -106,25 +236,34 @@ def _pd_held_rtf(robot_name: str, duration: float, config: PlantConfig) -> dict:
     return {"rtf": duration / wall, "wall_time_s": wall, "pelvis_z_end_m": float(z)}
 
 
-def bench_sim(robot_name: str = "talos", duration: float = 5.0) -> dict:
-    """Real-time factors of closed-loop standing and walking next to the same plant held by
-    Drake's implicit joint PD, all in the same run."""
+def bench_sim(robot_name: str = "talos", duration: float = 5.0, solvers: list[str] | None = None) -> dict:
+    """Real-time factors of closed-loop standing and walking per QP solver, next to the same plant
+    held by Drake's implicit joint PD, all in the same run (the PD baseline before and after)."""
     from dataclasses import replace
+
+    from controllers.qp_solvers import installed_solvers
 
     from .scenario import Scenario, load_scenario
     from .sim import run_scenario
 
+    solvers = solvers or installed_solvers()
     config = PlantConfig()
-    pd = _pd_held_rtf(robot_name, duration, config)
-    out = {"robot": robot_name, "sim_duration_s": duration, "time_step_s": config.time_step,
-           "drake_joint_pd_standing": pd}
-    for key, scenario in (("closed_loop_standing", Scenario(name="stand_bench", robot=robot_name, duration=duration)),
-                          ("closed_loop_walking", replace(load_scenario("walk_forward"), robot=robot_name,
-                                                          duration=duration + 1.0))):
-        results, _ = run_scenario(scenario)
-        out[key] = {"rtf": results["rtf"], "wall_time_s": results["wall_time_s"], "fell": results["fell"],
-                    "qp_median_us": results["qp"].get("median_us"), "steps": results["steps"]}
-        out[f"ratio_{key}_to_pd_rtf"] = results["rtf"] / pd["rtf"]
+    pd_before = _pd_held_rtf(robot_name, duration, config)
+    out = {"robot": robot_name, "sim_duration_s": duration, "time_step_s": config.time_step, "solvers": {}}
+    scenarios = (("standing", Scenario(name="stand_bench", robot=robot_name, duration=duration)),
+                 ("walking", replace(load_scenario("walk_forward"), robot=robot_name, duration=duration + 1.0)))
+    for name in solvers:
+        row = out["solvers"][name] = {}
+        for key, scenario in scenarios:
+            results, _ = run_scenario(scenario, qp_solver=name)
+            row[key] = {"rtf": results["rtf"], "wall_time_s": results["wall_time_s"], "fell": results["fell"],
+                        "qp_median_us": results["qp"].get("median_us"), "steps": results["steps"]}
+    pd_after = _pd_held_rtf(robot_name, duration, config)
+    pd_rtf = 0.5 * (pd_before["rtf"] + pd_after["rtf"])
+    out["drake_joint_pd_standing"] = {"before": pd_before, "after": pd_after, "rtf": pd_rtf}
+    for row in out["solvers"].values():
+        for key, _ in scenarios:
+            row[key]["ratio_to_pd_rtf"] = row[key]["rtf"] / pd_rtf
     return out
 
 
@@ -146,3 +285,49 @@ def bench_mpc(robot_name: str = "talos", duration: float = 8.0) -> dict:
            "qp_tick": {"median_ms": float(np.median(tick_us)) / 1e3, "p99_ms": float(np.percentile(tick_us, 99)) / 1e3}}
     out["ratio_mpc_to_qp_tick"] = out["mpc_solve"]["median_ms"] / out["qp_tick"]["median_ms"]
     return out
+
+
+# -- tables ---------------------------------------------------------------------------------
+def print_wbc(r: dict) -> None:
+    rows = []
+    for name, row in r["solvers"].items():
+        rows.append({"solver": name, "tick_us": row["tick"]["median_us"], "p99_us": row["tick"]["p99_us"],
+                     "model_us": row["model_update"]["median_us"], "assembly_us": row["qp_assembly"]["median_us"],
+                     "solve_us": row["qp_solve"]["median_us"], "iterations": row["iterations_median"],
+                     "failures": row["failures"], "x_computeAllTerms": row["ratio_tick_to_computeAllTerms"],
+                     "x_tsid": row.get("ratio_tick_to_tsid")})
+    cols = ["solver", "tick_us", "p99_us", "model_us", "assembly_us", "solve_us", "iterations", "failures",
+            "x_computeAllTerms"] + (["x_tsid"] if "tsid" in r else [])
+    print_rows(rows, cols, title=f"whole-body QP tick ({r['robot']}, {r['qp_variables']} variables, "
+                                 f"{r['ticks']} ticks of {r['states_from']} x {r['rounds']} rounds; medians)")
+    print(f"Pinocchio computeAllTerms: {r['pinocchio_computeAllTerms']['median_us']:.1f} us")
+    if "tsid" in r:
+        t = r["tsid"]
+        print(f"TSID (C++, eiquadprog): {t['before']['tick_median_us']:.1f} us before, "
+              f"{t['after']['tick_median_us']:.1f} us after (solve {t['before']['solve_median_us']:.1f} us)")
+
+
+def print_qp(r: dict) -> None:
+    rows = []
+    for label, per in r["variants"].items():
+        for scenario, row in per.items():
+            rows.append({"variant": label, "states": scenario, "solve_us": row["solve"]["median_us"],
+                         "p99_us": row["solve"]["p99_us"], "iterations": row["iterations_median"],
+                         "failures": row["failures"], "tau_err_med_Nm": row["torque_error_median_Nm"],
+                         "tau_err_p99_Nm": row["torque_error_p99_Nm"]})
+    print_rows(rows, ["variant", "states", "solve_us", "p99_us", "iterations", "failures", "tau_err_med_Nm",
+                      "tau_err_p99_Nm"], title=f"QP solve on recorded closed-loop QPs ({r['qps_per_scenario']} per "
+                                               f"run; torque error against {r['reference']})")
+
+
+def print_sim(r: dict) -> None:
+    rows = []
+    for name, row in r["solvers"].items():
+        for key in ("standing", "walking"):
+            rows.append({"solver": name, "run": key, "rtf": row[key]["rtf"], "x_pd_only": row[key]["ratio_to_pd_rtf"],
+                         "qp_median_us": row[key]["qp_median_us"], "fell": row[key]["fell"]})
+    print_rows(rows, ["solver", "run", "rtf", "x_pd_only", "qp_median_us", "fell"],
+               title=f"closed-loop real-time factor ({r['robot']}, {r['sim_duration_s']} s standing, "
+                     f"{r['sim_duration_s'] + 1:.0f} s walking)")
+    pd = r["drake_joint_pd_standing"]
+    print(f"same plant on Drake's joint PD alone: RTF {pd['before']['rtf']:.2f} before, {pd['after']['rtf']:.2f} after")

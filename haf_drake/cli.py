@@ -8,6 +8,8 @@ import logging
 import sys
 from pathlib import Path
 
+from controllers.qp_solvers import QP_SOLVERS
+
 from .executor import add_executor_args
 from .report import print_rows, print_table, write_json
 
@@ -136,13 +138,24 @@ def cmd_pushes(args) -> int:
 
 def cmd_bench(args) -> int:
     from . import bench
+    from .bench import print_qp, print_sim, print_wbc
 
     if args.what == "wbc":
-        results = bench.bench_wbc(args.robot, ticks=args.ticks)
-        title = "whole-body QP tick"
+        results = bench.bench_wbc(args.robot, ticks=args.ticks, solvers=args.qp_solver, rounds=args.rounds,
+                                  tsid_python=args.tsid_python, tsid_script=args.tsid_script)
+        print_wbc(results)
+        write_json(args.json, results)
+        return 0
+    elif args.what == "qp":
+        results = bench.bench_qp(args.robot, duration=args.duration or 3.0)
+        print_qp(results)
+        write_json(args.json, results)
+        return 0
     elif args.what == "sim":
-        results = bench.bench_sim(args.robot, duration=args.duration or 5.0)
-        title = "simulation real-time factor"
+        results = bench.bench_sim(args.robot, duration=args.duration or 5.0, solvers=args.qp_solver)
+        print_sim(results)
+        write_json(args.json, results)
+        return 0
     elif args.what == "mpc":
         results = bench.bench_mpc(args.robot, duration=args.duration or 8.0)
         title = "locomotion MPC solve"
@@ -472,17 +485,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_pushes)
 
     p = sub.add_parser("bench", help="benchmarks of the hot paths, with same-run baselines",
-                       description="wbc: QP tick split into model update, assembly and OSQP solve, next to "
-                                   "Pinocchio's computeAllTerms. sim: closed-loop standing and walking real-time "
-                                   "factors next to the same plant held by Drake's implicit joint PD. mpc: LIPM "
-                                   "MPC solve time while walking next to the QP tick of the same run. vla: "
-                                   "latency per chunk of HAF-VLA (3 stages x 10 steps) vs single-stage 10 and 30 "
-                                   "steps, same backbone, with and without the prefix cache. steer: SAC updates/s, "
-                                   "flow inversion per chunk, actor time per decision, each next to a baseline.")
-    p.add_argument("what", choices=["wbc", "sim", "mpc", "vla", "steer"], help="what to measure")
+                       description="wbc: QP tick per solver split into model update, assembly and solve, next to "
+                                   "Pinocchio's computeAllTerms and (with --tsid-python) TSID's C++ tick measured "
+                                   "right before and after. qp: solvers and OSQP settings on recorded closed-loop "
+                                   "QPs (time, iterations, torque error against an exact solve). sim: closed-loop "
+                                   "standing and walking real-time factors per solver next to the same plant held by "
+                                   "Drake's implicit joint PD. mpc: LIPM MPC solve time while walking next to the QP "
+                                   "tick of the same run. vla: latency per chunk of HAF-VLA (3 stages x 10 steps) vs "
+                                   "single-stage 10 and 30 steps, same backbone, with and without the prefix cache. "
+                                   "steer: SAC updates/s, flow inversion per chunk, actor time per decision, each next "
+                                   "to a baseline.")
+    p.add_argument("what", choices=["wbc", "qp", "sim", "mpc", "vla", "steer"], help="what to measure")
     p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
     p.add_argument("--ticks", type=int, default=2000, help="wbc: number of QP ticks; default: 2000")
-    p.add_argument("--duration", type=float, help="sim/mpc: simulated seconds; default: 5 (sim), 8 (mpc)")
+    p.add_argument("--rounds", type=int, default=3, help="wbc: replays per solver, in turn; default: 3")
+    p.add_argument("--qp-solver", nargs="+", choices=list(QP_SOLVERS), metavar="NAME",
+                   help=f"wbc/sim: solvers to measure ({', '.join(QP_SOLVERS)}); default: every installed one")
+    p.add_argument("--tsid-python", metavar="PATH",
+                   help="wbc: the Python of a virtual environment with TSID (see ../shared/anchors/README.md); "
+                        "runs the TSID anchor before and after and prints the ratio")
+    p.add_argument("--tsid-script", metavar="PATH",
+                   help="wbc: the TSID anchor script; default: ../shared/anchors/tsid_talos_tick.py")
+    p.add_argument("--duration", type=float, help="sim/mpc/qp: simulated seconds; default: 5 (sim), 8 (mpc), 3 (qp)")
     p.add_argument("--config", default="base", choices=["tiny", "small", "base"],
                    help="vla/steer: model preset; default: base (pi0.5-like proportions)")
     p.add_argument("--repeats", type=int, default=10, help="vla/steer: timed repeats per variant; default: 10")

@@ -52,6 +52,7 @@ class StateMap:
             pin_q.append(j.idx_q)
             pin_v.append(j.idx_v)
         self.drake_q, self.drake_v = np.array(drake_q), np.array(drake_v)
+        self._q_gather = self._v_gather = None     # one gather each for drake_to_pin, built on first use
         self.pin_q, self.pin_v = np.array(pin_q), np.array(pin_v)
         # Actuators, in the order of the instance's actuation input port -> Pinocchio actuated index.
         actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices(instance)]
@@ -63,20 +64,20 @@ class StateMap:
 
     def drake_to_pin(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Drake state [q; v] -> Pinocchio (q, v)."""
-        qd, vd = x[:self.nq_drake], x[self.nq_drake:]
-        q = np.zeros(self.robot.nq)
-        v = np.zeros(self.robot.nv)
-        b, bv = self.base_q0, self.base_v0
-        qw, qx, qy, qz = qd[b:b + 4]
-        n = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        q[0:3] = qd[b + 4:b + 7]
-        q[3:7] = np.array([qx, qy, qz, qw]) / n
-        R_WB = _quat_wxyz_to_R(qw, qx, qy, qz)
-        w_W, v_W = vd[bv:bv + 3], vd[bv + 3:bv + 6]
-        v[0:3] = R_WB.T @ v_W
-        v[3:6] = R_WB.T @ w_W
-        q[self.pin_q] = qd[self.drake_q]
-        v[self.pin_v] = vd[self.drake_v]
+        if self._q_gather is None:
+            b, bv, nq = self.base_q0, self.base_v0, self.nq_drake
+            q_idx = np.zeros(self.robot.nq, dtype=int)
+            q_idx[0:3] = np.arange(b + 4, b + 7)
+            q_idx[3:7] = [b + 1, b + 2, b + 3, b]                 # wxyz -> xyzw
+            q_idx[self.pin_q] = self.drake_q
+            v_idx = np.zeros(self.robot.nv, dtype=int)
+            v_idx[0:6] = nq + np.r_[bv + 3:bv + 6, bv:bv + 3]      # [w_W, v_W] -> [v_W, w_W]
+            v_idx[self.pin_v] = nq + self.drake_v
+            self._q_gather, self._v_gather = q_idx, v_idx
+        q, v = x[self._q_gather], x[self._v_gather]
+        q[3:7] /= np.sqrt(q[3:7] @ q[3:7])
+        R_WB = _quat_wxyz_to_R(q[6], q[3], q[4], q[5])
+        v[0:6] = (v[0:6].reshape(2, 3) @ R_WB).reshape(6)        # rows R_WB^T v_W, R_WB^T w_W
         return q, v
 
     def pin_to_drake(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ sinusoids on top of the nominal command) and external pushes on a body.
       - {channel: waist.yaw, kind: sine, t: 5.0, until: 9.0, amplitude: 0.3, frequency: 0.2}
     pushes:
       - {t: 2.0, duration: 0.2, force: [50, 0, 0]}          # N, world frame, on the pelvis
+    controller: {qp_solver: daqp}                            # optional; default osqp
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 import yaml
 
 from controllers.command import CommandLayout
+from controllers.qp_solvers import QP_SOLVERS
 from controllers.robot_spec import SpecError
 
 from .paths import SCENARIOS_DIR
@@ -70,6 +72,7 @@ class Scenario:
     segments: tuple[Segment, ...] = ()
     pushes: tuple[Push, ...] = ()
     random: RandomCommands | None = None
+    qp_solver: str = "osqp"  # `controller: {qp_solver: NAME}`: which QP solver runs the whole-body QP
     description: str = ""
     source: str = field(default="", compare=False)
 
@@ -144,8 +147,20 @@ def parse_scenario(data: dict, source: str) -> Scenario:
         random = RandomCommands(start=_num(r, "start", where, 1.0), hold=(float(hold[0]), float(hold[1])),
                                 walk_probability=_num(r, "walk_probability", where, 0.7), groups=tuple(groups),
                                 range_scale=_num(r, "range_scale", where, 1.0))
+    qp_solver = "osqp"
+    if data.get("controller") is not None:
+        c = data["controller"]
+        where = f"{source}: controller"
+        if not isinstance(c, dict):
+            raise SpecError(f"{where}: expected a mapping")
+        unknown = set(c) - {"qp_solver"}
+        if unknown:
+            raise SpecError(f"{where}: unknown field(s) {sorted(unknown)}")
+        qp_solver = str(c.get("qp_solver", "osqp"))
+        if qp_solver not in QP_SOLVERS:
+            raise SpecError(f"{where}.qp_solver: {qp_solver!r} is not one of {', '.join(QP_SOLVERS)}")
     return Scenario(
-        random=random,
+        random=random, qp_solver=qp_solver,
         name=str(data["name"]), robot=str(data.get("robot", "talos")),
         duration=_num(data, "duration", source, 5.0), settle_s=_num(data, "settle_s", source, 1.0),
         time_step=_num(data, "time_step", source, 0.002),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -108,15 +109,15 @@ def initial_state(handles: RobotHandles, seed: int, jitter: float = 0.02) -> np.
 def fall_monitor(bundle: SimBundle, info: dict):
     handles = bundle.handles
     plant, smap = handles.plant, handles.state_map
-    z_nominal = bundle.controller.pelvis_z_nominal
+    z_min = bundle.controller.pelvis_z_nominal - FALL_HEIGHT_DROP
+    b, cos_tilt = smap.base_q0, math.cos(FALL_TILT)
 
     def monitor(root_context):
         x = plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(root_context), handles.instance)
-        qw, qx, qy, qz = x[smap.base_q0:smap.base_q0 + 4]
-        z = x[smap.base_q0 + 6]
+        qw, qx, qy, qz, _, _, z = x[b:b + 7].tolist()
         up_z = 1.0 - 2.0 * (qx * qx + qy * qy)          # z component of the pelvis z axis
-        if z < z_nominal - FALL_HEIGHT_DROP or np.arccos(np.clip(up_z, -1, 1)) > FALL_TILT \
-                or not np.all(np.isfinite(x)):
+        # Tilt beyond FALL_TILT <=> up_z below its cosine; a non-finite state sums to nan or inf.
+        if z < z_min or up_z < cos_tilt or not math.isfinite(x.sum()):
             info["fell"] = True
             info["fall_time_s"] = root_context.get_time()
             return EventStatus.ReachedTermination(plant, "the robot fell")
@@ -176,8 +177,10 @@ def simulate(bundle: SimBundle, x0: np.ndarray, duration: float, *, realtime: bo
 
 def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration: float | None = None,
                  seed: int = 0, meshcat: bool = False, record: str | Path | None = None,
-                 progress: bool = False) -> tuple[dict, SimBundle]:
-    """Simulate a scripted scenario with the whole-body controller in the loop; returns (results, bundle)."""
+                 progress: bool = False, qp_solver: str | None = None) -> tuple[dict, SimBundle]:
+    """Simulate a scripted scenario with the whole-body controller in the loop; returns (results, bundle).
+
+    `qp_solver` (default: the scenario's, itself osqp by default) picks the whole-body QP's solver."""
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
     robot_name = robot or scenario.robot
@@ -189,15 +192,17 @@ def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration
         scripts["script"] = CommandScript(scenario, layout, seed)
         return ScriptedCommandSource(scripts["script"], layout.dim)
 
+    solver = qp_solver or scenario.qp_solver
     bundle = build_closed_loop(robot_name, make_source, plant_config=PlantConfig(time_step=scenario.time_step),
-                               pushes=scenario.pushes, meshcat=session)
+                               pushes=scenario.pushes, meshcat=session,
+                               controller_config=ControllerConfig(qp_solver=solver))
     x0 = initial_state(bundle.handles, seed)
     info = simulate(bundle, x0, duration, realtime=meshcat, progress=progress)
     bundle.extras.update(context=info.pop("context"), simulator=info.pop("simulator"))
     traj = logged_trajectories(bundle)
     bundle.extras["trajectory"] = traj
     results = {
-        "scenario": scenario.name, "robot": robot_name, "seed": seed, "duration_s": duration,
+        "scenario": scenario.name, "robot": robot_name, "seed": seed, "duration_s": duration, "qp_solver": solver,
         "fell": bool(info["fell"]), "fall_time_s": info.get("fall_time_s"),
         "sim_time_s": info["sim_time_s"], "wall_time_s": info["wall_time_s"], "rtf": info["rtf"],
         "qp": qp_stats(bundle.wbc_system, bundle.controller),

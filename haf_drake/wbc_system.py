@@ -60,4 +60,5 @@ class WholeBodyControllerSystem(LeafSystem):
         self.tick_log.append((context.get_time(), wall, r.t_model_us, r.t_assembly_us, r.t_solve_us, r.ok))
         discrete_state.set_value(self._u, self.state_map.pin_torque_to_actuation(tau))
         q_servo = self.state_map.pin_torque_to_actuation(self.controller.servo_targets())
-        discrete_state.set_value(self._servo, np.concatenate([q_servo, np.zeros_like(q_servo)]))
+        if not np.array_equal(discrete_state.value(self._servo)[:len(q_servo)], q_servo):  # changes at 20 Hz
+            discrete_state.set_value(self._servo, np.concatenate([q_servo, np.zeros_like(q_servo)]))

@@ -5,7 +5,8 @@ import pinocchio as pin
 import pytest
 
 from controllers.command import CommandLayout
-from controllers.controller import WholeBodyController
+from controllers.controller import ControllerConfig, WholeBodyController
+from controllers.qp_solvers import installed_solvers
 from controllers.wbqp import QpReferences, WholeBodyQP
 from haf_drake.robots import load_robot_spec
 from haf_drake.robots import controller_model
@@ -15,6 +16,12 @@ from haf_drake.robots import controller_model
 def robot():
     spec = load_robot_spec("talos")
     return controller_model(spec)
+
+
+@pytest.fixture(params=installed_solvers())
+def solver(request):
+    """Every behaviour test of the QP runs against every installed solver."""
+    return request.param
 
 
 def standing_refs(robot, **kw):
@@ -28,8 +35,8 @@ def standing_refs(robot, **kw):
     return refs
 
 
-def test_solution_satisfies_dynamics_friction_and_torque_limits(robot):
-    qp = WholeBodyQP(robot)
+def test_solution_satisfies_dynamics_friction_and_torque_limits(robot, solver):
+    qp = WholeBodyQP(robot, solver=solver)
     rng = np.random.default_rng(0)
     q = robot.q_nominal.copy()
     q[7:] += 0.03 * rng.standard_normal(robot.na)
@@ -37,7 +44,7 @@ def test_solution_satisfies_dynamics_friction_and_torque_limits(robot):
     res = qp.solve(q, v, standing_refs(robot))
     assert res.ok, res.status
     robot.update(q, v)
-    M, h = robot.data.M, robot.data.nle
+    M, h = robot.data.M, robot.h
     Jc = np.vstack([np.vstack([robot.point_jacobian(f.sole_frame, np.array(p)) for p in robot.spec.foot_corners()])
                     for f in robot.spec.feet.values()])
     f = res.forces.reshape(-1)
@@ -46,8 +53,11 @@ def test_solution_satisfies_dynamics_friction_and_torque_limits(robot):
     assert np.abs(base_residual).max() < 1e-2 * robot.mass
     mu = robot.spec.friction
     fx, fy, fz = res.forces.T
-    assert np.all(fz >= -1e-3)
-    assert np.all(np.abs(fx) <= mu * fz + 1e-2) and np.all(np.abs(fy) <= mu * fz + 1e-2)
+    # Constraints hold to the solver's tolerance: OSQP's eps 1e-3 (absolute + relative to the
+    # 375 N corner bound) allows about 0.4 N; the exact solvers meet them to 1e-2 N.
+    tol = 0.5 if solver == "osqp" else 1e-2
+    assert np.all(fz >= -tol)
+    assert np.all(np.abs(fx) <= mu * fz + tol) and np.all(np.abs(fy) <= mu * fz + tol)
     assert abs(fz.sum() - robot.mass * 9.81) < 0.1 * robot.mass * 9.81
     assert np.all(np.abs(res.tau) <= robot.torque_limit + 1e-9)
     assert np.all(np.isfinite(res.tau))
@@ -62,8 +72,8 @@ def integrate(robot, controller_step, q, v, ticks, dt=0.002):
     return q, v
 
 
-def test_single_joint_task_converges(robot):
-    qp = WholeBodyQP(robot)
+def test_single_joint_task_converges(robot, solver):
+    qp = WholeBodyQP(robot, solver=solver)
     head = robot.joint_index["head_2_joint"]
     target = robot.q_nominal[7:].copy()
     target[head] += 0.4
@@ -75,8 +85,8 @@ def test_single_joint_task_converges(robot):
     assert qp.failures == 0
 
 
-def test_contact_switch_ramps_forces_without_jumps(robot):
-    qp = WholeBodyQP(robot)
+def test_contact_switch_ramps_forces_without_jumps(robot, solver):
+    qp = WholeBodyQP(robot, solver=solver)
     pin.framesForwardKinematics(robot.model, robot.data, robot.q_nominal)
     left = robot.frame_pose(robot.spec.feet["left"].sole_frame).translation
     refs = standing_refs(robot, com_xy=left[:2].copy())
@@ -96,12 +106,12 @@ def test_contact_switch_ramps_forces_without_jumps(robot):
     assert np.abs(np.diff(right_fz)).max() < 0.05 * weight  # no jump between ticks
 
 
-def test_failure_keeps_a_safe_finite_output(robot):
+def test_failure_keeps_a_safe_finite_output(robot, solver):
     layout = CommandLayout.for_robot(robot)
-    controller = WholeBodyController(robot, layout)
+    controller = WholeBodyController(robot, layout, ControllerConfig(qp_solver=solver))
     q, v = robot.q_nominal.copy(), np.zeros(robot.nv)
     tau_good = controller.step(q, v, layout.nominal)
-    controller.qp.solver.update_settings(max_iter=1)   # force a non-converged solve
+    controller.qp.solver.limit_iterations(1)   # force a non-converged solve
     v_bad = v.copy()
     v_bad[6:] = 3.0
     tau = controller.step(q, v_bad, layout.nominal)
@@ -124,3 +134,25 @@ def test_commands_are_sanitized(robot):
     assert controller.sanitize.nonfinite_events == 1 and controller.sanitize.clamp_events == 1
     with pytest.raises(ValueError, match="channels"):
         controller.sanitize(np.zeros(3))
+
+
+def test_solvers_agree_on_the_same_problem(robot):
+    """The formulation does not know its solver: every installed solver finds the same torques."""
+    rng = np.random.default_rng(1)
+    q = robot.q_nominal.copy()
+    q[7:] += 0.03 * rng.standard_normal(robot.na)
+    v = 0.1 * rng.standard_normal(robot.nv)
+    taus = {}
+    for name in installed_solvers():
+        qp = WholeBodyQP(robot, solver=name, solver_settings={"osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6}}.get(name))
+        res = qp.solve(q, v, standing_refs(robot))
+        assert res.ok, (name, res.status)
+        taus[name] = res.tau
+    ref = taus.pop("osqp")
+    for name, tau in taus.items():
+        assert np.abs(tau - ref).max() < 0.05, name
+
+
+def test_unknown_solver_lists_the_valid_ones(robot):
+    with pytest.raises(ValueError, match="valid: osqp"):
+        WholeBodyQP(robot, solver="gurobi")
