@@ -28,6 +28,12 @@ def _common(p: argparse.ArgumentParser, *, scenario: bool = False) -> None:
         p.add_argument("--record", metavar="HTML", help="save a standalone Meshcat replay to HTML")
 
 
+def _qp_solver_arg(p: argparse.ArgumentParser, default: str | None) -> None:
+    shown = default or "the scenario's (osqp unless its controller: section says)"
+    p.add_argument("--qp-solver", choices=list(QP_SOLVERS), default=default, metavar="NAME",
+                   help=f"solver of the whole-body QP ({', '.join(QP_SOLVERS)}); default: {shown}")
+
+
 def parse_seeds(text: str) -> list[int]:
     """'0-9' or '0,3,5' -> a list of seeds."""
     seeds = []
@@ -59,7 +65,8 @@ def cmd_sim_task(args) -> int:
     runs = []
     for seed in seeds:
         cfg = RolloutConfig(args.task, seed, ood=args.ood, policy=args.policy, noise=args.noise, robot=args.robot,
-                            duration=args.duration, record_html=args.record, steer=args.steer, latency=latency)
+                            duration=args.duration, record_html=args.record, steer=args.steer, latency=latency,
+                            qp_solver=args.qp_solver or "osqp")
         runs.append(rollout_worker(cfg))
     if len(runs) == 1:
         r = dict(runs[0])
@@ -86,7 +93,8 @@ def cmd_sim(args) -> int:
     if args.seeds:
         runs = []
         for seed in tqdm(parse_seeds(args.seeds), desc=f"{args.scenario} seeds"):
-            r, _ = run_scenario(args.scenario, robot=args.robot, duration=args.duration, seed=seed)
+            r, _ = run_scenario(args.scenario, robot=args.robot, duration=args.duration, seed=seed,
+                                qp_solver=args.qp_solver)
             runs.append(r)
         rows = [{**{k: r.get(k) for k in SEED_COLUMNS}, "qp_failures": r["qp"]["failures"],
                  "mpc_failures": r["mpc"]["failures"]} for r in runs]
@@ -96,7 +104,7 @@ def cmd_sim(args) -> int:
                                "runs": runs})
         return 0
     results, _ = run_scenario(args.scenario, robot=args.robot, duration=args.duration, seed=args.seed,
-                              meshcat=args.meshcat, record=args.record, progress=True)
+                              meshcat=args.meshcat, record=args.record, progress=True, qp_solver=args.qp_solver)
     print_table(results, title=f"sim {results['scenario']} ({results['robot']}, seed {args.seed})")
     write_json(args.json, results)
     if args.meshcat:
@@ -191,7 +199,8 @@ def cmd_collect(args) -> int:
 
     summary = collect(args.task, args.episodes, args.out, robot=args.robot, noise=args.noise,
                       keep_failed=args.keep_failed, workers=args.workers, backend=resolve_backend(args),
-                      ray_address=args.ray_address, first_seed=args.first_seed, duration=args.duration)
+                      ray_address=args.ray_address, first_seed=args.first_seed, duration=args.duration,
+                      qp_solver=args.qp_solver)
     print_table(summary, title=f"collect {args.task}")
     write_json(args.json, summary)
     return 0
@@ -206,7 +215,7 @@ def cmd_eval(args) -> int:
     seeds = parse_seeds(args.seeds) if "-" in args.seeds or "," in args.seeds else list(range(int(args.seeds)))
     result = evaluate_to(args.json, args.policy, tasks, seeds, ood=args.ood, robot=args.robot,
                          workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
-                         steer=args.steer, latency=parse_latency(args.latency),
+                         steer=args.steer, latency=parse_latency(args.latency), qp_solver=args.qp_solver,
                          on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
     rows = [{"task": t, **v} for t, v in result["tasks"].items()]
     rows.append({"task": "average", "score": result["average_score"]})
@@ -343,13 +352,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="simulate a scenario with the whole-body controller in the loop",
                        description="Simulate a scripted scenario (models/scenarios) in Drake with the "
-                                   "Pinocchio + OSQP whole-body controller in the loop.")
+                                   "Pinocchio whole-body QP (OSQP by default) in the loop.")
     _common(p, scenario=True)
     p.add_argument("--seeds", help="run several seeds (e.g. 0-9 or 0,3,5) and print one row per seed")
     p.add_argument("--task", help="run a household task instead of a scenario (models/tasks/TASK.yaml)")
     p.add_argument("--policy", default="scripted", help="--task: who drives the robot; default: scripted (the expert)")
     p.add_argument("--ood", action="store_true", help="--task: the out-of-distribution variant")
     p.add_argument("--noise", type=float, default=0.0, help="--task: DART noise of the scripted expert; default: 0")
+    _qp_solver_arg(p, None)
     _vla_args(p)
     p.set_defaults(func=cmd_sim)
 
@@ -367,6 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="cut episodes at this many simulated seconds (default: the task's)")
     p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
     p.add_argument("--json", metavar="PATH", help="write the collection summary to PATH")
+    _qp_solver_arg(p, "osqp")
     add_executor_args(p)
     p.set_defaults(func=cmd_collect)
 
@@ -413,6 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ood", action="store_true", help="the out-of-distribution variants")
     p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
     p.add_argument("--json", metavar="PATH", help="write per-rollout and per-task results to PATH")
+    _qp_solver_arg(p, "osqp")
     _vla_args(p)
     add_executor_args(p)
     p.set_defaults(func=cmd_eval)

@@ -32,6 +32,7 @@ class RolloutConfig:
     record_html: str | None = None
     steer: str | None = None            # a `haf-drake steer` run steering the VLA's noise
     latency: str | float = "none"       # VLA chunks take effect after: none | measured | seconds
+    qp_solver: str = "osqp"             # the whole-body QP's solver
 
 
 def check_steer(policy: str, steer: str | None) -> None:
@@ -73,8 +74,9 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
 
     policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer)
     result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
-                              duration=cfg.duration, record_html=cfg.record_html)
+                              duration=cfg.duration, record_html=cfg.record_html, qp_solver=cfg.qp_solver)
     out = dict(result.summary, policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency,
+               qp_solver=cfg.qp_solver,
                time_limit_s=cfg.duration)
     if hasattr(policy, "episode_stats"):
         out.update(policy.episode_stats())
@@ -129,7 +131,7 @@ def _attempted(out: Path) -> dict[int, dict]:
 def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", noise: float = 0.0,
             keep_failed: bool = False, workers: int = 1, backend: str = "serial", ray_address: str | None = None,
             max_attempts_factor: float = 2.0, first_seed: int = 0, duration: float | None = None,
-            progress: bool = True) -> dict:
+            progress: bool = True, qp_solver: str = "osqp") -> dict:
     """Collect `episodes` demonstrations of `task` into `out` (resumable; one seed per episode)."""
     from .tasks import load_task
 
@@ -165,7 +167,8 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
         batch = []
         while len(batch) < episodes - len(kept) and seed < max_seed:
             if seed not in attempted:
-                batch.append(RolloutConfig(task, seed, noise=noise, robot=robot, record=True, duration=duration))
+                batch.append(RolloutConfig(task, seed, noise=noise, robot=robot, record=True, duration=duration,
+                                           qp_solver=qp_solver))
             seed += 1
         if not batch:
             break
@@ -183,16 +186,16 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
 def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = False, robot: str = "talos",
              workers: int = 1, backend: str = "serial", ray_address: str | None = None, progress: bool = True,
              on_result=None, steer: str | None = None, latency: str | float = "none",
-             finished: list[dict] | None = None, duration: float | None = None) -> dict:
+             finished: list[dict] | None = None, duration: float | None = None, qp_solver: str = "osqp") -> dict:
     """Score `policy` on each task and seed (the paper's normalized milestone score).
     `finished`: rollouts of an interrupted run of the same evaluation; their seeds are not rerun.
     `duration`: episode time limit (s); default: each task's."""
     make_policy(policy, 0, steer=steer)         # a bad name, or a steer run for another VLA, fails here
     configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot, steer=steer, latency=latency,
-                             duration=duration) for t in tasks for s in seeds]
+                             duration=duration, qp_solver=qp_solver) for t in tasks for s in seeds]
     done = {(r["task"], r["seed"]): r for r in finished or [] if "error" not in r and r.get("policy") == policy
             and r.get("ood") == ood and r.get("steer") == steer and r.get("latency", "none") == latency
-            and r.get("time_limit_s") == duration}
+            and r.get("time_limit_s") == duration and r.get("qp_solver", "osqp") == qp_solver}
     todo = [c for c in configs if (c.task, c.seed) not in done]
     results = dict(zip(todo, run_map(rollout_worker, todo, backend=backend, workers=workers, ray_address=ray_address,
                                      progress=progress, desc=f"eval {policy}", on_result=on_result)))

@@ -22,6 +22,8 @@ from controllers.command import CommandLayout
 from .observation import proprioception
 from .plant import PlantConfig
 from .scene import PlacedObject, add_object, set_start_pose
+from controllers.controller import ControllerConfig
+
 from .sim import SimBundle, build_closed_loop, fall_monitor, initial_state, simulate
 from .tasks import SceneState, Scorer, TaskInstance, load_task, sample_instance
 from .viz import MeshcatSession
@@ -196,8 +198,10 @@ def place_robot(x0: np.ndarray, bundle: SimBundle, start: tuple[float, float, fl
 
 def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = False, robot: str = "talos",
                      record: bool = False, duration: float | None = None, meshcat: bool = False,
-                     record_html: str | None = None, progress: bool = False) -> EpisodeResult:
-    """One scored rollout of `task` (seeded scene and instruction) driven by `policy`."""
+                     record_html: str | None = None, progress: bool = False,
+                     qp_solver: str = "osqp") -> EpisodeResult:
+    """One scored rollout of `task` (seeded scene and instruction) driven by `policy`; `qp_solver`
+    names the solver of the whole-body QP."""
     spec = load_task(task)
     inst = sample_instance(spec, seed, ood)
     placed: dict[str, PlacedObject] = {}
@@ -222,7 +226,7 @@ def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = Fa
 
     session = MeshcatSession(live=meshcat, record=record_html) if (meshcat or record_html) else None
     bundle = _build(robot, command_system, add_scene, connect, systems, session,
-                    camera=record or _policy_wants_camera(policy))
+                    camera=record or _policy_wants_camera(policy), qp_solver=qp_solver)
     system = systems["policy"]
     system.instruction = inst.instruction
     reader = SceneReader(bundle, placed)
@@ -266,10 +270,11 @@ def _policy_wants_camera(policy: TaskPolicy) -> bool:
     return bool(getattr(policy, "uses_camera", False))
 
 
-def _build(robot, command_system, add_scene, connect, systems, session, camera) -> SimBundle:
+def _build(robot, command_system, add_scene, connect, systems, session, camera, qp_solver) -> SimBundle:
     def add_scene_and_keep(plant):
         systems["plant"] = plant
         return add_scene(plant)
 
     return build_closed_loop(robot, command_system, plant_config=PlantConfig(), meshcat=session, camera=camera,
-                             add_scene=add_scene_and_keep, connect=connect)
+                             add_scene=add_scene_and_keep, connect=connect,
+                             controller_config=ControllerConfig(qp_solver=qp_solver))
