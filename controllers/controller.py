@@ -98,6 +98,7 @@ class WholeBodyController:
         self._move_slice = slice(*spec.group_slices()["move"])
         self.pelvis_z_nominal = self._nominal_pelvis_height()
         self.smoother: ReferenceSmoother | None = None   # joint targets and pelvis height
+        self.commands_accepted = 0     # distinct commands received (servo targets change only then)
         self.last_result: QpResult | None = None
 
     def _nominal_pelvis_height(self) -> float:
@@ -170,6 +171,7 @@ class WholeBodyController:
         """A new command: sanitize it, map it to joint and pelvis targets and a velocity target."""
         self._cmd = self.sanitize(command)
         self._target = self.joint_targets(self._cmd)
+        self.commands_accepted += 1
         self._target_ext = np.append(self._target, self._cmd[self.i_height])
         self._move = self._cmd[self._move_slice].copy()
         target = self._move[:3].copy()

@@ -18,7 +18,8 @@ class FootContactLogger(LeafSystem):
     def __init__(self, plant, instance, foot_bodies: dict[str, str], period: float = 1.0 / 128.0):
         super().__init__()
         self.sides = list(foot_bodies)
-        self.body_side = {plant.GetBodyByName(name, instance).index(): side for side, name in foot_bodies.items()}
+        self.body_side = {int(plant.GetBodyByName(name, instance).index()): k
+                          for k, name in enumerate(foot_bodies.values())}
         self.port = self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
         self.DeclarePeriodicPublishEvent(period, 0.0, self._log)
         self.t: list[float] = []
@@ -30,14 +31,16 @@ class FootContactLogger(LeafSystem):
         n = len(self.sides)
         force = np.zeros((n, 3))
         moment_xy = np.zeros((n, 2))
+        body_side = self.body_side
         for i in range(results.num_point_pair_contacts()):
             info = results.point_pair_contact_info(i)
-            f_B = np.asarray(info.contact_force())            # on body B, world frame
-            p = np.asarray(info.contact_point())
-            for body, sign in ((info.bodyB_index(), 1.0), (info.bodyA_index(), -1.0)):
-                side = self.body_side.get(body)
-                if side is not None:
-                    k = self.sides.index(side)
+            kb, ka = body_side.get(int(info.bodyB_index())), body_side.get(int(info.bodyA_index()))
+            if kb is None and ka is None:
+                continue                                       # not a foot (fingers, objects)
+            f_B = info.contact_force()                         # on body B, world frame
+            p = info.contact_point()
+            for k, sign in ((kb, 1.0), (ka, -1.0)):
+                if k is not None:
                     force[k] += sign * f_B
                     moment_xy[k] += sign * f_B[2] * p[:2]
         cop = np.full((n, 3), np.nan)

@@ -9,6 +9,8 @@ Actuation: Drake's actuator order <-> Pinocchio's actuated-joint order.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
@@ -17,7 +19,7 @@ from controllers.model import RobotModel
 
 
 def _quat_wxyz_to_R(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
-    n = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
     return np.array([
         [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
@@ -75,8 +77,9 @@ class StateMap:
             v_idx[self.pin_v] = nq + self.drake_v
             self._q_gather, self._v_gather = q_idx, v_idx
         q, v = x[self._q_gather], x[self._v_gather]
-        q[3:7] /= np.sqrt(q[3:7] @ q[3:7])
-        R_WB = _quat_wxyz_to_R(q[6], q[3], q[4], q[5])
+        qx, qy, qz, qw = q[3:7].tolist()
+        q[3:7] /= math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        R_WB = _quat_wxyz_to_R(qw, qx, qy, qz)
         v[0:6] = (v[0:6].reshape(2, 3) @ R_WB).reshape(6)        # rows R_WB^T v_W, R_WB^T w_W
         return q, v
 

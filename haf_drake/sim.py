@@ -113,10 +113,11 @@ def fall_monitor(bundle: SimBundle, info: dict):
     b, cos_tilt = smap.base_q0, math.cos(FALL_TILT)
 
     def monitor(root_context):
-        x = plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(root_context), handles.instance)
+        x = plant.GetPositions(plant.GetMyContextFromRoot(root_context), handles.instance)
         qw, qx, qy, qz, _, _, z = x[b:b + 7].tolist()
         up_z = 1.0 - 2.0 * (qx * qx + qy * qy)          # z component of the pelvis z axis
-        # Tilt beyond FALL_TILT <=> up_z below its cosine; a non-finite state sums to nan or inf.
+        # Tilt beyond FALL_TILT <=> up_z below its cosine; a non-finite state sums to nan or inf
+        # (positions only: a non-finite velocity makes the positions non-finite one step later).
         if z < z_min or up_z < cos_tilt or not math.isfinite(x.sum()):
             info["fell"] = True
             info["fall_time_s"] = root_context.get_time()

@@ -44,6 +44,7 @@ class WholeBodyControllerSystem(LeafSystem):
         self._servo = self.DeclareDiscreteState(servo0)
         self.servo_port = self.DeclareStateOutputPort("servo_desired_state", self._servo)
         self.tick_log: list[tuple[float, float, float, float, bool]] = []  # t, model, assembly, solve (us), ok
+        self._servo_version = -1       # controller.commands_accepted when the servo state was last set
         self.record_inputs = False
         self.inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (q, v, command) per tick
 
@@ -59,6 +60,7 @@ class WholeBodyControllerSystem(LeafSystem):
         r = self.controller.last_result
         self.tick_log.append((context.get_time(), wall, r.t_model_us, r.t_assembly_us, r.t_solve_us, r.ok))
         discrete_state.set_value(self._u, self.state_map.pin_torque_to_actuation(tau))
-        q_servo = self.state_map.pin_torque_to_actuation(self.controller.servo_targets())
-        if not np.array_equal(discrete_state.value(self._servo)[:len(q_servo)], q_servo):  # changes at 20 Hz
+        if self.controller.commands_accepted != self._servo_version:   # servo targets change at 20 Hz
+            self._servo_version = self.controller.commands_accepted
+            q_servo = self.state_map.pin_torque_to_actuation(self.controller.servo_targets())
             discrete_state.set_value(self._servo, np.concatenate([q_servo, np.zeros_like(q_servo)]))
