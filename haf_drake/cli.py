@@ -216,12 +216,14 @@ def cmd_eval(args) -> int:
     result = evaluate_to(args.json, args.policy, tasks, seeds, ood=args.ood, robot=args.robot,
                          workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
                          steer=args.steer, latency=parse_latency(args.latency), qp_solver=args.qp_solver,
+                         execute=args.execute,
                          on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
-    rows = [{"task": t, **v} for t, v in result["tasks"].items()]
+    rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or [])}
+            for t, v in result["tasks"].items()]
     rows.append({"task": "average", "score": result["average_score"]})
     steered = f" steered by {args.steer}" if args.steer else ""
-    print_rows(rows, ["task", "score", "success", "rollouts", "falls", "errors", "milestone_rates", "duration_s",
-                      "closest_grasp_m", "jerk_rms"],
+    print_rows(rows, ["task", "score", "success", "rollouts", "success_ci95", "falls", "errors", "milestone_rates",
+                      "duration_s", "closest_grasp_m", "jerk_rms"],
                title=f"eval {args.policy}{steered}{' (ood)' if args.ood else ''}: normalized milestone score, "
                      f"{len(seeds)} seeds")
     return 0
@@ -313,7 +315,7 @@ def cmd_train(args) -> int:
     from policies.demo_dataset import DemoDataset
     from policies.factory import build_policy, haf_from_flow
     from policies.layout import ActionLayout
-    from policies.train import TrainConfig, train
+    from policies.train import TrainConfig, held_out_episodes, split_dataset, train
 
     from .robots import load_robot_spec
 
@@ -327,19 +329,32 @@ def cmd_train(args) -> int:
     if ds.action_dim != len(spec.channels):
         raise ValueError(f"the datasets hold {ds.action_dim}-dimensional actions, robot {spec.name!r} has "
                          f"{len(spec.channels)} command channels")
+    cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
+                      warmup_steps=min(100, max(1, args.steps // 10)), val_episodes=args.val_episodes,
+                      augment=not args.no_augment,
+                      val_every=max(1, min(200, args.steps // 5)), checkpoint_every=max(1, min(500, args.steps // 2)))
+    # Validation holds out whole episodes; the statistics come from the training episodes only.
+    train_ds, val_ds = split_dataset(ds, cfg.val_fraction, cfg.seed, cfg.val_episodes)
+    normalizer = ds.compute_normalizer(train_ds.indices)
     if args.init:
-        base = ckpt.load(args.init, expect_layout=layout, expect_robot=spec.name, expect_state_dim=ds.state_dim).model
+        base_ckpt = ckpt.load(args.init, expect_layout=layout, expect_robot=spec.name, expect_state_dim=ds.state_dim)
+        base = base_ckpt.model
         model = haf_from_flow(base, args.policy) if args.policy.startswith("haf") else base
+        if not args.renormalize:      # fine-tuning keeps the units the base model was trained in
+            normalizer = base_ckpt.normalizer
     else:
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
                              language=args.language)
-    cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
-                      warmup_steps=min(100, max(1, args.steps // 10)),
-                      val_every=max(1, min(200, args.steps // 5)), checkpoint_every=max(1, min(500, args.steps // 2)))
-    summary = train(model, ds, cfg, args.out, resume=not args.restart, normalizer=ds.compute_normalizer())
+    summary = train(model, train_ds, cfg, args.out, resume=not args.restart, normalizer=normalizer,
+                    val_dataset=val_ds)
     summary = {k: v for k, v in summary.items() if k not in ("history", "normalizer")}
     summary["checkpoint"] = str(summary.get("checkpoint"))
-    print_table({"policy": args.policy, "episodes": len(ds.episodes), "samples": len(ds), **summary},
+    held = held_out_episodes(val_ds)
+    summary["val_episodes"] = [{"root": ds.episodes[e]["root"], "episode_index": int(ds.episodes[e]["episode_index"])}
+                               for e in held]
+    summary["normalizer_from"] = args.init if args.init and not args.renormalize else "training episodes"
+    print_table({"policy": args.policy, "episodes": len(ds.episodes), "held_out_episodes": len(held),
+                 "samples": len(ds), **{k: v for k, v in summary.items() if k != "val_episodes"}},
                 title=f"train {args.policy} -> {args.out}")
     write_json(args.json, summary)
     return 0
@@ -389,7 +404,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", required=True, choices=TRAIN_KINDS, help="model kind")
     p.add_argument("--data", nargs="+", required=True, help="LeRobot v3 dataset folders (from `collect`)")
     p.add_argument("--out", required=True, help="run folder (resumed if it holds checkpoints)")
-    p.add_argument("--init", help="HAF variants: a single-stage flow run or checkpoint to start from")
+    p.add_argument("--init", help="a flow run or checkpoint to start from (HAF variants: their new parameters "
+                                   "reproduce it); its normalization statistics are kept unless --renormalize")
+    p.add_argument("--renormalize", action="store_true",
+                   help="--init: recompute normalization statistics on the new training episodes")
+    p.add_argument("--val-episodes", type=int,
+                   help="whole episodes held out for validation; default: 10%% of the episodes (at least 1)")
+    p.add_argument("--no-augment", action="store_true",
+                   help="train without image augmentation (random shift, brightness, contrast)")
     p.add_argument("--config", default="tiny", help="model preset: tiny | small | base | default; default: tiny")
     p.add_argument("--steps", type=int, default=1000, help="optimizer steps; default: 1000")
     p.add_argument("--batch-size", type=int, default=32, help="default: 32")
@@ -425,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
     p.add_argument("--json", metavar="PATH", help="write per-rollout and per-task results to PATH")
     _qp_solver_arg(p, "osqp")
+    p.add_argument("--execute", type=int, default=40,
+                   help="VLA policies: commands executed per chunk of H before replanning; default: 40 (the paper)")
     _vla_args(p)
     add_executor_args(p)
     p.set_defaults(func=cmd_eval)

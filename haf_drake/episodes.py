@@ -33,6 +33,7 @@ class RolloutConfig:
     steer: str | None = None            # a `haf-drake steer` run steering the VLA's noise
     latency: str | float = "none"       # VLA chunks take effect after: none | measured | seconds
     qp_solver: str = "osqp"             # the whole-body QP's solver
+    execute: int = 40                   # VLA commands executed per chunk (of H), as the paper
 
 
 def check_steer(policy: str, steer: str | None) -> None:
@@ -45,7 +46,7 @@ def check_steer(policy: str, steer: str | None) -> None:
 
 
 def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none",
-                steer: str | None = None):
+                steer: str | None = None, execute: int = 40):
     """Policy by name: `scripted` (the privileged expert) or `KIND:RUN` (a trained checkpoint
     folder; the kind is checked against the checkpoint's model), optionally steered by the
     agent of a `haf-drake steer` run."""
@@ -61,10 +62,13 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
         if steer is not None:
             from .steer_loop import load_steered_policy
 
+            if execute != 40:
+                raise ValueError(f"--execute {execute}: a steered policy executes the 40 commands per chunk it "
+                                 "was steered with")
             return load_steered_policy(run, steer, kind=kind, seed=seed, latency=latency)
         from .vla_policy import ChunkedVLAPolicy
 
-        return ChunkedVLAPolicy(run, kind=kind, latency=latency, seed=seed)
+        return ChunkedVLAPolicy(run, kind=kind, latency=latency, seed=seed, execute=execute)
     raise ValueError(f"unknown policy {name!r}; valid: {', '.join(POLICY_KINDS)}")
 
 
@@ -72,11 +76,11 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     """Run one episode from its config (inside a worker); the recording rides along if asked."""
     from .rollout import run_task_episode
 
-    policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer)
+    policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute)
     result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
                               duration=cfg.duration, record_html=cfg.record_html, qp_solver=cfg.qp_solver)
     out = dict(result.summary, policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency,
-               qp_solver=cfg.qp_solver,
+               qp_solver=cfg.qp_solver, execute=cfg.execute,
                time_limit_s=cfg.duration)
     if hasattr(policy, "episode_stats"):
         out.update(policy.episode_stats())
@@ -186,16 +190,18 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
 def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = False, robot: str = "talos",
              workers: int = 1, backend: str = "serial", ray_address: str | None = None, progress: bool = True,
              on_result=None, steer: str | None = None, latency: str | float = "none",
-             finished: list[dict] | None = None, duration: float | None = None, qp_solver: str = "osqp") -> dict:
+             finished: list[dict] | None = None, duration: float | None = None, qp_solver: str = "osqp",
+             execute: int = 40) -> dict:
     """Score `policy` on each task and seed (the paper's normalized milestone score).
     `finished`: rollouts of an interrupted run of the same evaluation; their seeds are not rerun.
     `duration`: episode time limit (s); default: each task's."""
-    make_policy(policy, 0, steer=steer)         # a bad name, or a steer run for another VLA, fails here
+    make_policy(policy, 0, steer=steer, execute=execute)   # a bad name, or a steer run for another VLA, fails here
     configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot, steer=steer, latency=latency,
-                             duration=duration, qp_solver=qp_solver) for t in tasks for s in seeds]
+                             duration=duration, qp_solver=qp_solver, execute=execute) for t in tasks for s in seeds]
     done = {(r["task"], r["seed"]): r for r in finished or [] if "error" not in r and r.get("policy") == policy
             and r.get("ood") == ood and r.get("steer") == steer and r.get("latency", "none") == latency
-            and r.get("time_limit_s") == duration and r.get("qp_solver", "osqp") == qp_solver}
+            and r.get("time_limit_s") == duration and r.get("qp_solver", "osqp") == qp_solver
+            and r.get("execute", 40) == execute}
     todo = [c for c in configs if (c.task, c.seed) not in done]
     results = dict(zip(todo, run_map(rollout_worker, todo, backend=backend, workers=workers, ray_address=ray_address,
                                      progress=progress, desc=f"eval {policy}", on_result=on_result)))
@@ -210,8 +216,10 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
     table = {}
     for t in tasks:
         rs = [r for r in rollouts if r["task"] == t]
+        wins = int(sum(r["score"] >= 100 for r in rs))
         table[t] = {"score": float(np.mean([r["score"] for r in rs])),
-                    "success": int(sum(r["score"] >= 100 for r in rs)), "rollouts": len(rs),
+                    "success": wins, "rollouts": len(rs), "success_rate": wins / len(rs) if rs else None,
+                    "success_ci95": success_interval(wins, len(rs)),
                     "falls": int(sum(bool(r.get("fell")) for r in rs)),
                     "errors": int(sum("error" in r for r in rs)),
                     "milestone_rates": [float(np.mean([bool(r.get("milestones", [0, 0, 0])[k]) for r in rs]))
@@ -220,7 +228,8 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
                     "closest_grasp_m": mean_of(r.get("closest_grasp_m") for r in rs),
                     "jerk_rms": mean_of(r.get("jerk_rms") for r in rs)}
     average = float(np.mean([v["score"] for v in table.values()])) if table else 0.0
-    return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "tasks": table,
+    return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "execute": execute,
+            "qp_solver": qp_solver, "tasks": table,
             "average_score": average, "rollouts": rollouts}
 
 
@@ -249,6 +258,16 @@ def evaluate_to(json_path: str | Path | None, policy: str, tasks: list[str], see
     if partial is not None and partial.exists():
         partial.unlink()
     return result
+
+
+def success_interval(successes: int, n: int) -> list[float] | None:
+    """95% Wilson interval of a binomial success rate (scipy), or None without rollouts."""
+    if n == 0:
+        return None
+    from scipy.stats import binomtest
+
+    ci = binomtest(successes, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return [float(ci.low), float(ci.high)]
 
 
 def mean_of(values) -> float | None:

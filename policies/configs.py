@@ -53,7 +53,7 @@ class FlowVLAConfig(_ConfigIO):
     vision_layers: int = 0            # ViT-style blocks over the image tokens (SigLIP's role)
     language: str = "learned"         # learned | minilm | auto (resolve before building)
     vocab_size: int = 1024
-    max_text_tokens: int = 12
+    max_text_tokens: int = 24   # covers every task instruction (19 MiniLM word pieces at most)
     state_bins: int = 256
     state_range: float = 3.0          # normalized state clipped to +-range before binning
     time_distribution: str = "uniform"
@@ -65,14 +65,14 @@ class FlowVLAConfig(_ConfigIO):
     def tiny(cls, **kw) -> "FlowVLAConfig":
         base = dict(horizon=16, image_size=32, image_downsamples=3, image_channels=16,
                     width=32, depth=2, heads=2, expert_width=32, vocab_size=256,
-                    max_text_tokens=8)
+                    max_text_tokens=24)
         return cls(**{**base, **kw})
 
     @classmethod
     def small(cls, **kw) -> "FlowVLAConfig":
         base = dict(horizon=100, image_size=96, image_downsamples=4, image_channels=48,
                     width=192, depth=4, heads=6, expert_width=128, vocab_size=2048,
-                    max_text_tokens=16)
+                    max_text_tokens=24)
         return cls(**{**base, **kw})
 
     @classmethod
@@ -88,7 +88,7 @@ class FlowVLAConfig(_ConfigIO):
         base = dict(horizon=100, image_size=224, image_downsamples=3, image_channels=48,
                     width=256, depth=4, heads=4, expert_width=64, mlp_ratio=8.0,
                     expert_mlp_ratio=4.0, vision_layers=6, vocab_size=2048,
-                    max_text_tokens=16)
+                    max_text_tokens=24)
         return cls(**{**base, **kw})
 
 
@@ -110,18 +110,18 @@ class ACTConfig(_ConfigIO):
     kl_weight: float = 10.0
     language: str = "learned"
     vocab_size: int = 1024
-    max_text_tokens: int = 12
+    max_text_tokens: int = 24   # covers every task instruction (19 MiniLM word pieces at most)
 
     @classmethod
     def tiny(cls, **kw) -> "ACTConfig":
         base = dict(horizon=16, image_size=32, image_channels=16, width=32, heads=2,
                     encoder_layers=1, fusion_layers=1, decoder_layers=1, latent_dim=8,
-                    vocab_size=256, max_text_tokens=8)
+                    vocab_size=256, max_text_tokens=24)
         return cls(**{**base, **kw})
 
     @classmethod
     def small(cls, **kw) -> "ACTConfig":
         base = dict(horizon=100, image_size=96, image_downsamples=4, image_channels=48,
                     width=192, heads=6, encoder_layers=3, fusion_layers=3, decoder_layers=3,
-                    latent_dim=32, vocab_size=2048, max_text_tokens=16)
+                    latent_dim=32, vocab_size=2048, max_text_tokens=24)
         return cls(**{**base, **kw})

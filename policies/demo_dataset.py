@@ -135,6 +135,8 @@ class DemoDataset(Dataset):
         self._eps = [self._load_episode(i, r) for i, root in enumerate(self._roots)
                      for r in root.rows]
         self._starts = np.cumsum([0] + [len(e["action"]) for e in self._eps])
+        # The episode (index into `episodes`) of every item: validation holds out whole episodes.
+        self.item_episodes = np.repeat(np.arange(len(self._eps)), np.diff(self._starts))
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
 
     # -- construction

@@ -25,6 +25,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Sampler, Subset
 
 from . import checkpoint as ckpt
+from .augment import AugmentConfig, augment_images
 from .normalize import Normalizer, compute_stats
 
 
@@ -38,7 +39,9 @@ class TrainConfig:
     min_lr_ratio: float = 0.1
     grad_clip: float = 1.0
     ema_decay: float = 0.999          # 0 disables EMA
-    val_fraction: float = 0.1
+    val_fraction: float = 0.1         # of the episodes (whole episodes held out), or of the items
+    val_episodes: int | None = None   # held-out episodes (overrides val_fraction when the data has episodes)
+    augment: bool = True              # random shift, brightness and contrast on training images
     val_every: int = 200
     val_batches: int = 4
     checkpoint_every: int = 500
@@ -84,13 +87,39 @@ class EMA:
         return raw
 
 
-def split_dataset(dataset: Dataset, val_fraction: float, seed: int):
-    n = len(dataset)
-    n_val = int(round(n * val_fraction)) if n >= 2 else 0
-    if val_fraction > 0 and n >= 2:
-        n_val = max(1, n_val)
-    perm = np.random.default_rng(seed).permutation(n).tolist()
-    return Subset(dataset, perm[n_val:]), (Subset(dataset, perm[:n_val]) if n_val else None)
+def _held_out_count(n: int, fraction: float, count: int | None) -> int:
+    if count is not None:
+        if not 0 <= count < n:
+            raise ValueError(f"cannot hold out {count} of {n} episodes for validation (need 0 <= N < {n})")
+        return count
+    return max(1, int(round(n * fraction))) if fraction > 0 and n >= 2 else 0
+
+
+def split_dataset(dataset: Dataset, val_fraction: float, seed: int, val_episodes: int | None = None):
+    """(train, validation) subsets. A dataset of episodes (with ``item_episodes``, the episode of
+    every item) is split by whole episodes, so validation never sees a neighbour of a training
+    frame; other datasets are split by items."""
+    rng = np.random.default_rng(seed)
+    episodes = getattr(dataset, "item_episodes", None)
+    if episodes is None:
+        n = len(dataset)
+        n_val = _held_out_count(n, val_fraction, None)
+        perm = rng.permutation(n).tolist()
+        return Subset(dataset, perm[n_val:]), (Subset(dataset, perm[:n_val]) if n_val else None)
+    episodes = np.asarray(episodes)
+    n_eps = int(episodes.max()) + 1 if len(episodes) else 0
+    held = rng.permutation(n_eps)[:_held_out_count(n_eps, val_fraction, val_episodes)]
+    is_val = np.isin(episodes, held)
+    train_items, val_items = np.flatnonzero(~is_val).tolist(), np.flatnonzero(is_val).tolist()
+    return Subset(dataset, train_items), (Subset(dataset, val_items) if val_items else None)
+
+
+def held_out_episodes(subset: Subset | None) -> list[int]:
+    """Episodes (indices into the dataset's episode list) of a validation subset."""
+    if subset is None:
+        return []
+    episodes = np.asarray(subset.dataset.item_episodes)[np.asarray(subset.indices, dtype=int)]
+    return sorted(set(episodes.tolist()))
 
 
 class StepBatchSampler(Sampler):
@@ -151,7 +180,7 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
     device = torch.device(cfg.device)
     model.to(device).train()
     train_ds, val_ds = (dataset, val_dataset) if val_dataset is not None else \
-        split_dataset(dataset, cfg.val_fraction, cfg.seed)
+        split_dataset(dataset, cfg.val_fraction, cfg.seed, cfg.val_episodes)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
     ema = EMA(model, cfg.ema_decay) if cfg.ema_decay > 0 else None
@@ -206,8 +235,13 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
             shutil.rmtree(old, ignore_errors=True)
         return p
 
+    augment = AugmentConfig() if cfg.augment else None
     while step < cfg.steps:
-        batch = normalizer.normalize_batch(next(batches))
+        batch = next(batches)
+        if augment is not None and torch.is_tensor(batch.get("image")):
+            g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step + 7)   # per step: resumable
+            batch["image"] = augment_images(batch["image"], augment, g)
+        batch = normalizer.normalize_batch(batch)
         loss, info = model.compute_loss(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -272,3 +272,26 @@ def test_closest_grasp_tracks_the_nearest_hand_to_the_target():
     s.let_go()
     scorer.update(s.state())                                           # the minimum is kept
     assert scorer.summary()["closest_grasp_m"] == pytest.approx(0.05, abs=1e-9)
+
+
+def test_every_instruction_fits_the_text_tokens_of_every_preset():
+    """No instruction loses its destination to truncation (the learned tokenizer counts words;
+    the frozen MiniLM counts word pieces with its two special tokens)."""
+    import re
+    from dataclasses import fields
+
+    from policies import configs
+
+    instructions = [text for name in task_names() for text in load_task(name).instructions]
+    longest_words = max(len(re.findall(r"[a-z0-9]+", t.lower())) for t in instructions)
+    classes = [getattr(configs, n) for n in dir(configs) if n.endswith("Config") and "max_text_tokens" in
+               {f.name for f in fields(getattr(configs, n))}]
+    limits = [getattr(c, preset)().max_text_tokens for c in classes for preset in ("tiny", "small", "base")
+              if hasattr(c, preset)] + [c().max_text_tokens for c in classes]
+    assert len(limits) >= 4 and min(limits) >= longest_words
+    try:
+        from policies.language import _FrozenMiniLM
+    except ImportError:
+        return
+    tokenizer = _FrozenMiniLM.shared(min(limits)).tokenizer
+    assert max(len(tokenizer([t])["input_ids"][0]) for t in instructions) <= min(limits)
