@@ -65,9 +65,10 @@ class OsqpSolver:
 
     name = "osqp"
     # Settings chosen by `haf-drake bench qp` on recorded closed-loop QPs (README, "QP solvers"):
-    # a rho update and a termination check every 5 iterations converge a warm start in 5-10
-    # iterations, closer to the exact optimum at eps 1e-3 than 20 iterations were at eps 1e-4.
-    DEFAULTS = dict(eps_abs=1e-3, eps_rel=1e-3, max_iter=4000, polishing=False, warm_starting=True,
+    # a rho update and a termination check every 5 iterations converge a warm start in 10
+    # iterations instead of 20, closer to the exact optimum. eps stays 1e-4: at 1e-3 the solve is
+    # 10 % faster but the loaded soles slip twice as far (1.2 mm instead of 0.6 mm walking).
+    DEFAULTS = dict(eps_abs=1e-4, eps_rel=1e-4, max_iter=4000, polishing=False, warm_starting=True,
                     adaptive_rho=True, adaptive_rho_interval=5, check_termination=5, scaling=0)
     MAX_ITER_PRIM_RES = 0.05   # largest constraint violation accepted from an unconverged iterate
 

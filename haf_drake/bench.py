@@ -143,15 +143,14 @@ def recorded_qps(robot_name: str = "talos", scenarios=("upper_body", "walk_forwa
 
 # Settings compared by `bench qp`: the defaults before the speed-up, then the candidates measured.
 OSQP_CANDIDATES = {
-    "eps 1e-4, checks every 10 (before)": dict(eps_abs=1e-4, eps_rel=1e-4, check_termination=10,
-                                               adaptive_rho_interval=0),
-    "eps 1e-4, checks every 5, rho every 5": dict(eps_abs=1e-4, eps_rel=1e-4),
-    "eps 1e-3, checks every 5, rho auto": dict(adaptive_rho_interval=0),
-    "eps 1e-3, checks every 5, rho every 10": dict(adaptive_rho_interval=10),
-    "eps 1e-3, checks every 5, rho every 5 (default)": dict(),
-    "eps 1e-3, checks every 5, rho every 5, scaling 10": dict(scaling=10),
-    "eps 1e-3, checks every 5, fixed rho 0.1": dict(adaptive_rho=False, rho=0.1),
-    "eps 1e-3, checks every 5, rho every 5, polished": dict(polishing=True),
+    "eps 1e-4, checks every 10, rho auto (before)": dict(check_termination=10, adaptive_rho_interval=0),
+    "eps 1e-4, checks every 5, rho every 5 (default)": dict(),
+    "eps 1e-4, checks every 5, rho every 10": dict(adaptive_rho_interval=10),
+    "eps 1e-3, checks every 5, rho auto": dict(eps_abs=1e-3, eps_rel=1e-3, adaptive_rho_interval=0),
+    "eps 1e-3, checks every 5, rho every 5": dict(eps_abs=1e-3, eps_rel=1e-3),
+    "eps 1e-4, checks every 5, rho every 5, scaling 10": dict(scaling=10),
+    "eps 1e-4, checks every 5, fixed rho 0.1": dict(adaptive_rho=False, rho=0.1),
+    "eps 1e-4, checks every 5, rho every 5, polished": dict(polishing=True),
 }
 
 

@@ -53,9 +53,9 @@ def test_solution_satisfies_dynamics_friction_and_torque_limits(robot, solver):
     assert np.abs(base_residual).max() < 1e-2 * robot.mass
     mu = robot.spec.friction
     fx, fy, fz = res.forces.T
-    # Constraints hold to the solver's tolerance: OSQP's eps 1e-3 (absolute + relative to the
-    # 375 N corner bound) allows about 0.4 N; the exact solvers meet them to 1e-2 N.
-    tol = 0.5 if solver == "osqp" else 1e-2
+    # Constraints hold to the solver's tolerance: OSQP's eps 1e-4 (absolute + relative to the
+    # 375 N corner bound) allows about 0.04 N; the exact solvers meet them to 1e-2 N.
+    tol = 0.05 if solver == "osqp" else 1e-2
     assert np.all(fz >= -tol)
     assert np.all(np.abs(fx) <= mu * fz + tol) and np.all(np.abs(fy) <= mu * fz + tol)
     assert abs(fz.sum() - robot.mass * 9.81) < 0.1 * robot.mass * 9.81
