@@ -345,8 +345,14 @@ def cmd_train(args) -> int:
     else:
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
                              language=args.language)
+    probe = None
+    if val_ds is not None:
+        from .open_loop import OpenLoopProbe
+        from .robots import controller_model
+
+        probe = OpenLoopProbe(ds, held_out_episodes(val_ds), spec, controller_model(spec), seed=args.seed)
     summary = train(model, train_ds, cfg, args.out, resume=not args.restart, normalizer=normalizer,
-                    val_dataset=val_ds)
+                    val_dataset=val_ds, probe=probe, patience=args.patience)
     summary = {k: v for k, v in summary.items() if k not in ("history", "normalizer")}
     summary["checkpoint"] = str(summary.get("checkpoint"))
     held = held_out_episodes(val_ds)
@@ -410,6 +416,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--init: recompute normalization statistics on the new training episodes")
     p.add_argument("--val-episodes", type=int,
                    help="whole episodes held out for validation; default: 10%% of the episodes (at least 1)")
+    p.add_argument("--patience", type=int,
+                   help="stop after this many validations without a better open-loop score on the held-out "
+                        "episodes (hand error + 1 s of base velocity error, m); default: run all --steps")
     p.add_argument("--no-augment", action="store_true",
                    help="train without image augmentation (random shift, brightness, contrast)")
     p.add_argument("--config", default="tiny", help="model preset: tiny | small | base | default; default: tiny")

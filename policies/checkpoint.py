@@ -126,10 +126,13 @@ def list_checkpoints(run_dir: str | Path) -> list[Path]:
 
 
 def resolve(path: str | Path) -> Path:
-    """A checkpoint folder, or the latest checkpoint of a run folder."""
+    """A checkpoint folder, or of a run folder its best checkpoint (``best/``, kept by training
+    with an open-loop probe) or else its latest."""
     path = Path(path)
     if (path / CONFIG).exists():
         return path
+    if (path / "best" / CONFIG).exists():
+        return path / "best"
     ckpts = list_checkpoints(path)
     if not ckpts:
         raise CheckpointError(f"no checkpoint at {path} (no {CONFIG} and no checkpoints/)")

@@ -210,6 +210,10 @@ class DemoDataset(Dataset):
     def __len__(self) -> int:
         return int(self._starts[-1])
 
+    def item_index(self, ep: int, t: int) -> int:
+        """The item of frame ``t`` of episode ``ep``."""
+        return int(self._starts[ep]) + int(t)
+
     def _locate(self, i: int) -> tuple[int, int]:
         if not -len(self) <= i < len(self):
             raise IndexError(f"index {i} out of range for {len(self)} frames")

@@ -17,7 +17,7 @@ import shutil
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import torch
@@ -166,13 +166,32 @@ def _writer(out_dir: Path, enabled: bool):
     return SummaryWriter(str(out_dir / "tb"))
 
 
+def _probe_progress(history: list[dict]) -> tuple[float, int]:
+    """Best probe score so far and validations since it improved, from the logged history."""
+    best, stale = math.inf, 0
+    for h in history:
+        if "probe_score" in h:
+            if h["probe_score"] < best:
+                best, stale = h["probe_score"], 0
+            else:
+                stale += 1
+    return best, stale
+
+
 def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | Path,
           resume: bool = True, normalizer: Normalizer | None = None,
-          val_dataset: Dataset | None = None) -> dict[str, Any]:
+          val_dataset: Dataset | None = None, probe: Callable | None = None,
+          patience: int | None = None) -> dict[str, Any]:
     """Train ``model`` (any policy with ``compute_loss``) and checkpoint into ``out_dir``.
 
+    ``probe(model, normalizer) -> dict`` (with a ``score_m`` to minimise, e.g. open-loop errors in
+    robot units on held-out episodes) runs on the EMA weights at every validation; the best
+    weights so far are kept in ``out_dir/best`` (which loading a run prefers), and with
+    ``patience`` training stops after that many validations without improvement.
+
     Returns a summary dict: step, train_loss (mean of the last log window), val_loss,
-    checkpoint (path of the last one), history (list of logged dicts).
+    checkpoint (path of the last one), history (list of logged dicts), and with a probe
+    best_step, best_probe and stopped_early.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -185,7 +204,8 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
     ema = EMA(model, cfg.ema_decay) if cfg.ema_decay > 0 else None
     step, history = 0, []
-
+    if not resume:
+        shutil.rmtree(out_dir / "best", ignore_errors=True)    # a restart's best is its own
     latest = ckpt.list_checkpoints(out_dir) if resume else []
     if latest:
         meta = ckpt.read_meta(latest[-1])
@@ -221,6 +241,8 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
     window: list[float] = []
     val_loss = float("nan")
     last_path = latest[-1] if latest else None
+    best_score, stale = _probe_progress(history)
+    stopped_early = patience is not None and stale >= patience > 0
 
     def save(at_step: int) -> Path:
         weights = ema.shadow if ema is not None else model.state_dict()
@@ -236,7 +258,7 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
         return p
 
     augment = AugmentConfig() if cfg.augment else None
-    while step < cfg.steps:
+    while step < cfg.steps and not stopped_early:
         batch = next(batches)
         if augment is not None and torch.is_tensor(batch.get("image")):
             g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step + 7)   # per step: resumable
@@ -268,19 +290,38 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
         if val_loader is not None and (step % cfg.val_every == 0 or step == cfg.steps):
             raw = ema.swap(model) if ema is not None else None
             val_loss = validation_loss(model, val_loader, normalizer, cfg.val_batches)
+            rec = {"step": step, "val_loss": val_loss}
+            if probe is not None:
+                metrics = probe(model, normalizer)
+                rec.update({f"probe/{k}": v for k, v in metrics.items()}, probe_score=metrics["score_m"])
+                if metrics["score_m"] < best_score:
+                    best_score, stale = metrics["score_m"], 0
+                    ckpt.save_checkpoint(out_dir / "best", model, normalizer, cfg.robot, step, model.state_dict(),
+                                         None, {"train_config": asdict(cfg), "probe": metrics})
+                else:
+                    stale += 1
+                stopped_early = patience is not None and stale >= patience > 0
             if raw is not None:
                 model.load_state_dict(raw)
-            history.append({"step": step, "val_loss": val_loss})
+            history.append(rec)
             if writer is not None:
-                writer.add_scalar("val/loss", val_loss, step)
-        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                for k, v in rec.items():
+                    if k != "step":
+                        writer.add_scalar(f"val/{k}" if "/" not in k else k, v, step)
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps or stopped_early:
             last_path = save(step)
     if bar is not None:
         bar.close()
     if writer is not None:
         writer.close()
     train_losses = [h["loss"] for h in history if "loss" in h]
-    return {"step": step, "train_loss": train_losses[-1] if train_losses else float("nan"),
+    extra = {}
+    if probe is not None:
+        probed = [h for h in history if "probe_score" in h]
+        best = min(probed, key=lambda h: h["probe_score"]) if probed else None
+        extra = {"best_step": best["step"] if best else None, "stopped_early": stopped_early,
+                 "best_probe": {k[6:]: v for k, v in best.items() if k.startswith("probe/")} if best else None}
+    return {"step": step, **extra, "train_loss": train_losses[-1] if train_losses else float("nan"),
             "first_train_loss": train_losses[0] if train_losses else float("nan"),
             "val_loss": val_loss, "checkpoint": str(last_path) if last_path else None,
             "history": history, "normalizer": normalizer}

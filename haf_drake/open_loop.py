@@ -1,0 +1,84 @@
+"""Open-loop metrics of a policy on held-out demonstration episodes, in robot units.
+
+At the decision points of each held-out episode (every `execute` frames, as the closed loop
+replans) the policy predicts a chunk from the recorded observation; its executed part is
+compared with what the expert commanded next: base velocity RMS (m/s, vx and vy), yaw-rate RMS
+(rad/s), arm joint RMS (rad) and the hand position error (m) of the predicted arm targets,
+through the robot's forward kinematics with the waist as demonstrated. `score_m` (hand error
+plus one second of base velocity error, both in metres) is what training stops on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import torch
+
+from controllers.model import RobotModel
+from controllers.robot_spec import RobotSpec
+
+
+class OpenLoopProbe:
+    """Args:
+        dataset: a `policies.demo_dataset.DemoDataset`.
+        episodes: indices (into `dataset.episodes`) of held-out episodes.
+        spec, robot: the robot spec and its Pinocchio model (for the hands' forward kinematics).
+        execute: commands executed per chunk (decision points every `execute` frames).
+        max_points: at most this many decision points (spread over the episodes).
+        seed: seed of the sampling noise, the same at every call.
+    """
+
+    def __init__(self, dataset, episodes: list[int], spec: RobotSpec, robot: RobotModel, *, execute: int = 40,
+                 max_points: int = 48, seed: int = 0):
+        self.dataset, self.spec, self.robot, self.execute, self.seed = dataset, spec, robot, execute, seed
+        points = [(ep, t) for ep in episodes for t in range(0, len(dataset.episode_arrays(ep)["action"]), execute)]
+        keep = np.linspace(0, len(points) - 1, min(max_points, len(points))).round().astype(int) if points else []
+        self.points = [points[i] for i in sorted(set(keep))]
+        names = [ch.name for ch in spec.channels]
+        self.i_vxy = [names.index("vx"), names.index("vy")]
+        self.i_yaw = names.index("yaw_rate")
+        self.i_arm = [i for i, ch in enumerate(spec.channels) if ch.group == "manip" and ch.joint]
+        self.joint_q = {i: robot.joints[robot.joint_index[ch.joint]].idx_q
+                        for i, ch in enumerate(spec.channels) if ch.joint}
+        self.hand_frames = [robot.model.getFrameId(f) for f in spec.hands.values()]
+
+    def _hands(self, commands: np.ndarray) -> np.ndarray:
+        """Hand positions in the base frame (T, hands, 3) for joint commands (T, D)."""
+        model, data = self.robot.model, self.robot.model.createData()
+        q = pin.neutral(model)
+        q[7:] = self.robot.q_nominal[7:]
+        out = np.zeros((len(commands), len(self.hand_frames), 3))
+        for k, cmd in enumerate(commands):
+            for i, iq in self.joint_q.items():
+                q[iq] = cmd[i]
+            pin.framesForwardKinematics(model, data, q)
+            out[k] = [data.oMf[f].translation for f in self.hand_frames]
+        return out
+
+    @torch.no_grad()
+    def __call__(self, model, normalizer) -> dict:
+        if not self.points:
+            return {}
+        was_training = model.training
+        model.eval()
+        items = [self.dataset[self.dataset.item_index(ep, t)] for ep, t in self.points]
+        obs = {"image": np.stack([it["image"] for it in items]),
+               "state": normalizer.normalize("state", np.stack([it["state"] for it in items])),
+               "instruction": [it["instruction"] for it in items]}
+        g = torch.Generator().manual_seed(self.seed)
+        out = model.sample_actions(obs) if model.kind == "act" else model.sample_actions(obs, generator=g)
+        model.train(was_training)
+        pred = normalizer.unnormalize("actions", out).cpu().numpy()[:, :self.execute]
+        true = np.stack([it["actions"] for it in items])[:, :self.execute]
+        mask = np.stack([it["action_mask"] for it in items])[:, :self.execute]
+        p, y = pred[mask], true[mask]                       # (valid steps, D)
+        # The waist as demonstrated, so the hand error is the arms' alone.
+        p_arm = y.copy()
+        p_arm[:, self.i_arm] = p[:, self.i_arm]
+        hand_err = np.linalg.norm(self._hands(p_arm) - self._hands(y), axis=-1)
+        rms = lambda a: float(np.sqrt(np.mean(np.square(a))))  # noqa: E731
+        vel = rms(np.linalg.norm(p[:, self.i_vxy] - y[:, self.i_vxy], axis=-1))
+        hand = float(hand_err.mean())
+        return {"base_velocity_rms": vel, "yaw_rate_rms": rms(p[:, self.i_yaw] - y[:, self.i_yaw]),
+                "arm_joint_rms": rms(p[:, self.i_arm] - y[:, self.i_arm]), "hand_position_error_m": hand,
+                "score_m": hand + vel * 1.0, "decision_points": len(self.points)}

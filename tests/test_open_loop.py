@@ -1,0 +1,103 @@
+"""Open-loop probe on held-out episodes: zero for a perfect policy, known errors for a known
+offset, and training keeps the best probed weights and stops on patience."""
+
+import numpy as np
+import pytest
+import torch
+
+from controllers.command import CommandLayout
+from haf_drake.dataset import LeRobotWriter
+from haf_drake.observation import proprio_names
+from haf_drake.open_loop import OpenLoopProbe
+from haf_drake.robots import controller_model, load_robot_spec
+from policies import checkpoint as ckpt
+from policies.demo_dataset import DemoDataset
+from policies.factory import build_policy
+from policies.layout import ActionLayout
+from policies.train import TrainConfig, held_out_episodes, split_dataset, train
+
+
+@pytest.fixture(scope="module")
+def talos():
+    spec = load_robot_spec("talos")
+    return spec, controller_model(spec)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory, talos):
+    """Three short Talos-shaped episodes: nominal commands with smooth arm and base motion."""
+    spec, robot = talos
+    layout = CommandLayout.for_robot(robot)
+    root = tmp_path_factory.mktemp("talos_demos")
+    w = LeRobotWriter(root, fps=20, robot="talos", task="toy_storage", state_names=proprio_names(robot),
+                      action_names=list(layout.names), image_shape=(spec.camera.height, spec.camera.width, 3))
+    rng = np.random.default_rng(0)
+    for ep in range(3):
+        T = 90
+        action = np.tile(layout.nominal, (T, 1))
+        s = np.linspace(0, 1, T)[:, None]
+        action[:, layout.index("vx")] = 0.2 * np.sin(3 * s[:, 0] + ep)
+        arm = [i for i, ch in enumerate(spec.channels) if ch.group == "manip" and ch.joint]
+        action[:, arm] += 0.3 * np.sin(2 * s + np.arange(len(arm)) + ep)
+        state = rng.normal(size=(T, len(proprio_names(robot))))      # unique rows identify the item
+        frames = np.full((T, spec.camera.height, spec.camera.width, 3), 40 * ep, np.uint8)
+        w.add_episode(frames, state, action, f"put the toy away {ep}", seed=ep, score=100.0,
+                      milestones=[True] * 3, success=True)
+    return DemoDataset(root, horizon=100)
+
+
+class ChunkOracle(torch.nn.Module):
+    """Returns the demonstrated chunk of the observed state (plus an offset), normalized."""
+
+    kind = "flow"
+
+    def __init__(self, ds, normalizer, offset):
+        super().__init__()
+        self.rows = {ds[i]["state"].tobytes(): ds[i]["actions"] for i in range(len(ds))}
+        self.normalizer, self.offset = normalizer, offset
+
+    def sample_actions(self, obs, generator=None):
+        raw = self.normalizer.unnormalize("state", torch.as_tensor(obs["state"])).numpy().astype(np.float32)
+        chunks = [self.rows[min(self.rows, key=lambda k: np.abs(np.frombuffer(k, np.float32) - r).max())]
+                  for r in raw]
+        return self.normalizer.normalize("actions", torch.as_tensor(np.stack(chunks) + self.offset))
+
+
+def test_probe_is_zero_for_the_demonstrated_chunk_and_measures_a_known_offset(demos, talos):
+    spec, robot = talos
+    normalizer = demos.compute_normalizer()
+    probe = OpenLoopProbe(demos, [0, 2], spec, robot)
+    perfect = probe(ChunkOracle(demos, normalizer, 0.0), normalizer)
+    assert perfect["decision_points"] == 6                              # frames 0, 40, 80 of two episodes
+    for key in ("base_velocity_rms", "yaw_rate_rms", "arm_joint_rms", "hand_position_error_m"):
+        assert perfect[key] == pytest.approx(0.0, abs=1e-4), key
+    offset = np.zeros(len(spec.channels), np.float32)
+    shoulder = [i for i, ch in enumerate(spec.channels) if ch.group == "manip" and ch.joint][0]
+    offset[shoulder] = 0.1                                               # one arm joint, 0.1 rad
+    offset[[ch.name for ch in spec.channels].index("vx")] = 0.05
+    off = probe(ChunkOracle(demos, normalizer, offset), normalizer)
+    n_arm = len([ch for ch in spec.channels if ch.group == "manip" and ch.joint])
+    assert off["arm_joint_rms"] == pytest.approx(0.1 / np.sqrt(n_arm), rel=1e-3)
+    assert off["base_velocity_rms"] == pytest.approx(0.05, rel=1e-3)
+    # 0.1 rad at the shoulder moves one hand by about 0.1 x arm length (0.5-0.6 m); the other stays.
+    assert 0.01 < off["hand_position_error_m"] < 0.05
+    assert off["score_m"] == pytest.approx(off["hand_position_error_m"] + 0.05, rel=1e-3)
+
+
+def test_training_keeps_the_best_probed_weights_and_stops_on_patience(demos, talos, tmp_path):
+    spec, robot = talos
+    train_ds, val_ds = split_dataset(demos, 0.1, 0, val_episodes=1)
+    assert len(held_out_episodes(val_ds)) == 1
+    assert not set(held_out_episodes(val_ds)) & set(demos.item_episodes[train_ds.indices].tolist())
+    model = build_policy("flow", ActionLayout(spec.group_slices()), demos.state_dim, "tiny", horizon=100,
+                         language="learned")
+    probe = OpenLoopProbe(demos, held_out_episodes(val_ds), spec, robot, max_points=4)
+    cfg = TrainConfig(steps=400, batch_size=4, lr=1e-3, warmup_steps=5, val_every=5, checkpoint_every=1000,
+                      progress=False, tensorboard=False, robot="talos")
+    summary = train(model, train_ds, cfg, tmp_path, normalizer=demos.compute_normalizer(train_ds.indices),
+                    val_dataset=val_ds, probe=probe, patience=1)
+    assert summary["stopped_early"] and summary["step"] < 400
+    probed = [h for h in summary["history"] if "probe_score" in h]
+    assert summary["best_step"] == min(probed, key=lambda h: h["probe_score"])["step"]
+    assert ckpt.resolve(tmp_path) == tmp_path / "best"
+    assert ckpt.read_meta(tmp_path)["step"] == summary["best_step"]
