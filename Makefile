@@ -23,8 +23,10 @@ test-slow: $(STAMP)
 	command -v chromium >/dev/null || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
 	$(BIN)/python -m pytest -q -m slow
 
+# TSID_PYTHON=<python of a TSID virtual environment> adds TSID's tick (../shared/anchors/README.md).
 bench: $(STAMP)
-	$(BIN)/haf-drake bench wbc --json results/bench_wbc.json
+	$(BIN)/haf-drake bench wbc --json results/bench_wbc.json $(if $(TSID_PYTHON),--tsid-python $(TSID_PYTHON))
+	$(BIN)/haf-drake bench qp --json results/bench_qp.json
 	$(BIN)/haf-drake bench sim --json results/bench_sim.json
 	$(BIN)/haf-drake bench mpc --json results/bench_mpc.json
 	$(BIN)/haf-drake bench vla --json results/bench_vla.json
