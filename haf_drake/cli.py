@@ -200,7 +200,7 @@ def cmd_collect(args) -> int:
     summary = collect(args.task, args.episodes, args.out, robot=args.robot, noise=args.noise,
                       keep_failed=args.keep_failed, workers=args.workers, backend=resolve_backend(args),
                       ray_address=args.ray_address, first_seed=args.first_seed, duration=args.duration,
-                      qp_solver=args.qp_solver)
+                      qp_solver=args.qp_solver, allow_eval_seeds=args.allow_eval_seeds)
     print_table(summary, title=f"collect {args.task}")
     write_json(args.json, summary)
     return 0
@@ -394,7 +394,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="dataset folder (created, or resumed if it holds this task)")
     p.add_argument("--noise", type=float, default=0.0, help="DART noise scale (rad, m/s) on the executed command")
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes that did not reach all milestones")
-    p.add_argument("--first-seed", type=int, default=0, help="first seed to try; default: 0")
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="first seed to try (the evaluation seeds 100-199 are skipped); default: 0")
+    p.add_argument("--allow-eval-seeds", action="store_true",
+                   help="also collect on the evaluation seeds 100-199 (never for data a policy is evaluated against)")
     p.add_argument("--duration", type=float, help="cut episodes at this many simulated seconds (default: the task's)")
     p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
     p.add_argument("--json", metavar="PATH", help="write the collection summary to PATH")

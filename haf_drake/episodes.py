@@ -6,6 +6,7 @@ worker (`rollout_worker`), so the same code runs serially, in a process pool or 
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -16,6 +17,7 @@ import numpy as np
 from .executor import is_error, run_map
 
 FPS = 20
+EVAL_SEEDS = range(100, 200)            # held out for evaluation: never collected into a dataset
 POLICY_KINDS = ("scripted", "haf:RUN", "flow:RUN", "act:RUN")
 
 
@@ -135,8 +137,11 @@ def _attempted(out: Path) -> dict[int, dict]:
 def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", noise: float = 0.0,
             keep_failed: bool = False, workers: int = 1, backend: str = "serial", ray_address: str | None = None,
             max_attempts_factor: float = 2.0, first_seed: int = 0, duration: float | None = None,
-            progress: bool = True, qp_solver: str = "osqp") -> dict:
-    """Collect `episodes` demonstrations of `task` into `out` (resumable; one seed per episode)."""
+            progress: bool = True, qp_solver: str = "osqp", allow_eval_seeds: bool = False) -> dict:
+    """Collect `episodes` demonstrations of `task` into `out` (resumable; one seed per episode).
+
+    Seeds run from `first_seed` upwards, skipping the evaluation seeds (EVAL_SEEDS, 100-199)
+    unless `allow_eval_seeds`; at most `max_attempts_factor` x `episodes` seeds are tried."""
     from .tasks import load_task
 
     load_task(task)                                    # unknown task: the valid ones are listed
@@ -145,7 +150,9 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     writer = _writer(out, task, robot)                 # refuses a folder of another task or robot
     attempted = _attempted(out)
     kept = set(writer.finished_seeds())
-    max_seed = first_seed + int(np.ceil(episodes * max_attempts_factor))
+    skipped = () if allow_eval_seeds else EVAL_SEEDS
+    budget = int(np.ceil(episodes * max_attempts_factor))
+    seeds = list(itertools.islice((s for s in itertools.count(first_seed) if s not in skipped), budget))
     _attempts_path(out).parent.mkdir(parents=True, exist_ok=True)
 
     def on_result(_i, r):
@@ -166,14 +173,11 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
             f.write(json.dumps(row) + "\n")
         attempted[r["seed"]] = row
 
-    seed = first_seed
-    while len(kept) < episodes and seed < max_seed:
-        batch = []
-        while len(batch) < episodes - len(kept) and seed < max_seed:
-            if seed not in attempted:
-                batch.append(RolloutConfig(task, seed, noise=noise, robot=robot, record=True, duration=duration,
-                                           qp_solver=qp_solver))
-            seed += 1
+    todo = iter(s for s in seeds if s not in attempted)
+    while len(kept) < episodes:
+        batch = [RolloutConfig(task, seed, noise=noise, robot=robot, record=True, duration=duration,
+                               qp_solver=qp_solver)
+                 for seed in itertools.islice(todo, episodes - len(kept))]
         if not batch:
             break
         run_map(rollout_worker, batch, backend=backend, workers=workers, ray_address=ray_address,

@@ -77,3 +77,13 @@ def test_evaluation_resumes_from_finished_rollouts(tmp_path):
     result = json.loads(out.read_text())
     assert result["tasks"]["toy_storage"]["score"] == 100.0 and result["rollouts"] == [row]
     assert not out.with_suffix(".partial.jsonl").exists()
+
+
+def test_collection_skips_the_evaluation_seeds(tmp_path):
+    from haf_drake.episodes import EVAL_SEEDS
+
+    out = tmp_path / "near_eval"
+    summary = collect("toy_storage", 2, out, keep_failed=True, duration=0.3, progress=False, first_seed=99)
+    seeds = [json.loads(line)["seed"] for line in (out / "meta" / "haf_attempts.jsonl").read_text().splitlines()]
+    assert summary["kept"] == 2 and seeds == [99, 200]
+    assert not set(seeds) & set(EVAL_SEEDS)
