@@ -9,6 +9,7 @@ dataset keeps the expert's clean command, so demonstrations show the corrections
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 from pydrake.math import RigidTransform
 
 from controllers.arm_ik import ArmIK, front_grasp_rotation
@@ -25,6 +26,13 @@ FACE_GOAL_WITHIN = 1.75     # rad: a goal further round than this is reached wit
 MIN_STEP_SPEED = 0.04       # m/s: slower commands fall under the gait's walking threshold
 BLOCKED_LAG = 0.06          # m a hand may trail its path before the expert stops pushing
 LIFT = 0.10                 # m
+PAN_WALKING = 0.8           # rad: the head turned further aside than this while walking upsets the gait
+HEAD_TAU = 0.25             # s: the head's low-pass towards its gaze (a teleoperator's head moves smoothly)
+HEAD_RATE = 1.2             # rad/s: and its rate limit
+HEAD_MARGIN = 0.03          # rad kept from the head's joint limits
+MAX_LEAN = 0.25             # rad of waist pitch added on an approach for what the head alone cannot see,
+CARRY_LEAN = 0.15           # and while carrying (a 0.25 lean tipped a carried basket off its place)
+LEAN_SLACK = 0.3            # rad below the image centre a target may sit before the waist leans
 SIDES = ("left", "right")
 
 
@@ -65,6 +73,15 @@ class ScriptedExpert(TaskPolicy):
         self.heading = 0.0                   # the heading the expert has commanded (see walk_to)
         self.hold_down = np.pi / 4           # finger tilt of the last grasp, kept while holding
         self.ik_error = {s: 0.0 for s in SIDES}
+        self.gaze: np.ndarray | str | None = None    # what the head camera is kept on (see look_at)
+        self._fk = robot.model.createData()
+        self._cam_frame = robot.model.getFrameId(spec.camera.frame)
+        pitch_joint = robot.model.getJointId(spec.channels[spec.channel_index("pitch")].joint)
+        self._waist_joint = robot.model.parents[pitch_joint]          # the frame below the waist pitch
+        self.waist_pitch = float(self.cmd[layout.index("pitch")])     # as the script set it
+        self.lean = 0.0                      # gaze lean added to it while walking to a stance (walk_to)
+        self.leaning = False
+        self.holding = False                 # between a pick and its release (a smaller lean)
         # IK restarts: the nominal arm and a forward-reaching one (elbow bent, hand ahead).
         mirror = {"left": 1.0, "right": -1.0}
         self.ready = {s: (layout.nominal[self.arm_idx[s]],
@@ -91,6 +108,7 @@ class ScriptedExpert(TaskPolicy):
         except StopIteration:
             self.cmd[self.layout.index("walk")] = 0.0
             self.cmd[[self.layout.index(n) for n in ("vx", "vy", "yaw_rate")]] = 0.0
+        self._aim_head()
         self.last_label = self.cmd.copy()           # the dataset's action: the clean command
         if self.noise <= 0.0:
             return self.cmd.copy()
@@ -131,6 +149,8 @@ class ScriptedExpert(TaskPolicy):
     def set(self, **channels: float) -> None:
         for name, value in channels.items():
             self.cmd[self.layout.index(name)] = value
+        if "pitch" in channels:
+            self.waist_pitch = float(channels["pitch"])      # the gaze's lean goes on top (_aim_head)
 
     # -- primitives (generators: one yield per 50 ms tick)
     def wait(self, seconds: float):
@@ -149,13 +169,11 @@ class ScriptedExpert(TaskPolicy):
         goal = np.array([x, y])
         self.note("walk_to", goal=[round(float(x), 3), round(float(y), 3), round(float(yaw), 3)])
         self.heading = self.yaw
+        self.leaning = True
 
-        def drive(vx: float, vy: float, yaw_rate: float) -> None:
+        def drive(vx: float, vy: float, yaw_rate: float) -> None:   # the head keeps to the gaze target
             self.set(walk=1.0, vx=vx, vy=vy, yaw_rate=yaw_rate)
             self.heading += yaw_rate * 0.05
-            # Look where you go (a head turned far aside while turning in place upsets the gait).
-            look = _wrap(float(np.arctan2(*(goal - self.xy)[::-1])) - self.yaw)
-            self.set(pan=float(np.clip(look, -0.5, 0.5)), tilt=0.35)
 
         def errors():
             d = goal - self.xy
@@ -188,15 +206,55 @@ class ScriptedExpert(TaskPolicy):
             yield
         self.set(walk=0.0, vx=0.0, vy=0.0, yaw_rate=0.0)
         yield from self.wait(1.6)                              # the stop steps and settling
+        self.leaning = False
         self.note("stance", error=[round(float(v), 3) for v in (goal - self.obs.q[:2])],
                   yaw_error=round(_wrap(yaw - self.yaw), 3))
 
-    def look_at(self, p_W: np.ndarray) -> None:
-        head = self.obs.q[:3] + np.array([0.0, 0.0, 0.62])
-        d = np.asarray(p_W) - head
-        pan = _wrap(float(np.arctan2(d[1], d[0])) - self.yaw)
-        tilt = float(np.arctan2(-d[2], np.linalg.norm(d[:2])))
-        self.set(pan=float(np.clip(pan, -1.2, 1.2)), tilt=float(np.clip(tilt, -0.2, 0.7)))
+    def look_at(self, target: np.ndarray | str) -> None:
+        """From now on keep the head camera on `target`: a world point, or an object's name (its
+        frame origin, followed as it moves). The head turns there smoothly, every tick."""
+        self.gaze = target if isinstance(target, str) else np.array(target, float)
+
+    def _aim_head(self) -> None:
+        """Move the head (and, for a target too low for the head alone, the waist pitch) a
+        low-passed, rate-limited step towards the gaze, every tick.
+
+        The waist pitches (torso_2, about y), the head tilts (head_1, about the same y) and then
+        pans (head_2, about the tilted z). For the unit direction u from the camera to the
+        target in the frame below the waist pitch (torso_1), the camera axis
+        (cos t cos p, sin p, -sin t cos p), t the total pitch, meets u at t = atan2(-u_z, u_x),
+        p = atan2(u_y, u_x cos t - u_z sin t); the second also holds when t falls short. The
+        head tilts up to its limit; on an approach, what would leave the target more than
+        LEAN_SLACK below the image centre becomes a lean (up to MAX_LEAN, CARRY_LEAN when carrying)
+        on the script's waist pitch, taken back before the hands move (see move_hands).
+        """
+        if self.gaze is None:
+            return
+        p_W = self.obj(self.gaze).translation() if isinstance(self.gaze, str) else self.gaze
+        model = self.robot.model
+        pin.forwardKinematics(model, self._fk, self.obs.q)
+        X_cam = pin.updateFramePlacement(model, self._fk, self._cam_frame)
+        X_waist = self._fk.oMi[self._waist_joint]
+        u = X_waist.rotation.T @ (p_W - X_cam.translation)
+        i_pan, i_tilt, i_pitch = (self.layout.index(n) for n in ("pan", "tilt", "pitch"))
+        lo, hi = self.layout.low + HEAD_MARGIN, self.layout.high - HEAD_MARGIN
+        pitch = float(np.arctan2(-u[2], u[0])) - self.waist_pitch       # what the head and the lean must add
+        max_lean = float(np.clip(hi[i_pitch] - self.waist_pitch, 0.0, CARRY_LEAN if self.holding else MAX_LEAN))
+        lean = float(np.clip(pitch - hi[i_tilt] - LEAN_SLACK, 0.0, max_lean)) if self.leaning else 0.0
+        tilt = float(np.clip(pitch - lean, lo[i_tilt], hi[i_tilt]))
+        t = self.waist_pitch + lean + tilt
+        pan = float(np.arctan2(u[1], u[0] * np.cos(t) - u[2] * np.sin(t)))
+        if self.cmd[self.layout.index("walk")] >= 0.5:
+            pan = float(np.clip(pan, -PAN_WALKING, PAN_WALKING))
+        pan = float(np.clip(pan, lo[i_pan], hi[i_pan]))
+
+        def toward(current: float, goal: float) -> float:
+            return current + float(np.clip(0.05 / HEAD_TAU * (goal - current), -HEAD_RATE * 0.05, HEAD_RATE * 0.05))
+
+        self.cmd[i_pan] = toward(self.cmd[i_pan], pan)
+        self.cmd[i_tilt] = toward(self.cmd[i_tilt], tilt)
+        self.lean = float(np.clip(toward(self.lean, lean), 0.0, max_lean))
+        self.cmd[i_pitch] = self.waist_pitch + self.lean
 
     def posture(self, *, squat: float | None = None, pitch: float | None = None, waist_yaw: float | None = None,
                 settle: float = 1.5):
@@ -220,6 +278,8 @@ class ScriptedExpert(TaskPolicy):
         tilted `down`, by default as in the last grasp), solving the arm IK every tick from the
         previous solution."""
         down = self.hold_down if down is None else down
+        while self.lean > 0.01:                # stand up straight first (the arm IK is for a still torso)
+            yield
         starts = {s: self._hand(s).copy() for s in goals}
         length = max(float(np.linalg.norm(np.asarray(g) - starts[s])) for s, g in goals.items())
         steps = max(2, int(np.ceil(length / speed / 0.05)))
@@ -301,6 +361,7 @@ class ScriptedExpert(TaskPolicy):
         yield from self.move_hands(targets, speed=0.08, settle=0.4, down=down)
         for s in sides:
             self.cmd[self.grip_idx[s]] = 0.0
+        self.holding = True
         yield from self.wait(1.0)
         yield from self.move_hands({s: self._hand(s) + [0, 0, lift] for s in sides}, speed=0.08, down=down)
 
@@ -312,12 +373,14 @@ class ScriptedExpert(TaskPolicy):
         yield from self.move_hands({side: p_W - APPROACH * d + [0, 0, 0.03]}, speed=0.25, down=down)
         yield from self.move_hands({side: p_W}, speed=0.08, settle=0.4, down=down)
         self.cmd[self.grip_idx[side]] = 0.0
+        self.holding = True
         yield from self.wait(1.0)
         yield from self.move_hands({side: self._hand(side) + [0, 0, lift]}, speed=0.08, down=down)
 
     def release(self, sides, *, retreat: float = 0.10):
         for s in sides:
             self.cmd[self.grip_idx[s]] = 1.0
+        self.holding = False
         yield from self.wait(0.8)
         d = _fingers_dir(self.yaw, self.hold_down)
         yield from self.move_hands({s: self._hand(s) - retreat * d + [0, 0, 0.05] for s in sides}, speed=0.15)
@@ -336,9 +399,8 @@ def _transfer(ex: ScriptedExpert, inst: TaskInstance, sides):
     yaw0 = _approach_yaw(inst, "table_a")
     p_item = ex.obj(item).translation()
     lateral = 0.0 if len(sides) == 2 else (HAND_LATERAL if sides[0] == "left" else -HAND_LATERAL)
-    ex.look_at(p_item)
+    ex.look_at(item)
     yield from ex.walk_to(*ex.stance_for(p_item, yaw0, lateral))
-    ex.look_at(ex.obj(item).translation())
     yield from ex.pick(item, sides)
     # Back off from the table, then walk to the destination.
     X_WS = inst.surface_pose(table)
@@ -355,7 +417,6 @@ def _transfer(ex: ScriptedExpert, inst: TaskInstance, sides):
         p_O = np.array(inst.models[item].grasp.get(s, inst.models[item].grasp.get("any")), float)
         X_place = RigidTransform(ex.obj(item).rotation(), p_place)
         goals[s] = X_place @ p_O + [0, 0, 0.015]
-    ex.look_at(p_place)
     yield from ex.move_hands(goals, speed=0.08)
     yield from ex.release(sides)
     yield from ex.arms_home(sides)
@@ -373,10 +434,9 @@ def toy_storage(ex: ScriptedExpert, inst: TaskInstance):
     item, box = inst.spec.target["item"], inst.spec.target["into"]
     yaw0 = _approach_yaw(inst, "low_table")
     p = ex.obj(item).translation()
-    ex.look_at(p)
+    ex.look_at(item)
     yield from ex.walk_to(*ex.stance_for(p, yaw0, -HAND_LATERAL))
     yield from ex.posture(squat=-0.12, pitch=0.35, settle=2.5)
-    ex.look_at(ex.obj(item).translation())
     yield from ex.pick(item, ("right",), lift=0.12)
     yield from ex.posture(squat=0.0, pitch=0.1, settle=2.0)
     back = ex.xy - 0.25 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
@@ -384,8 +444,8 @@ def toy_storage(ex: ScriptedExpert, inst: TaskInstance):
     X_WB = inst.poses[box]
     rim = inst.models[box].inside["rim"]
     p_drop = X_WB @ np.array([0.0, 0.0, rim + 0.12])
-    yield from ex.walk_to(*ex.stance_for(p_drop, _approach_yaw(inst, box), -HAND_LATERAL + 0.0))
     ex.look_at(p_drop)
+    yield from ex.walk_to(*ex.stance_for(p_drop, _approach_yaw(inst, box), -HAND_LATERAL + 0.0))
     yield from ex.move_hands({"right": p_drop}, speed=0.1)
     yield from ex.release(("right",))
     yield from ex.arms_home(("right",))
@@ -396,9 +456,10 @@ def table_tidy(ex: ScriptedExpert, inst: TaskInstance):
     yaw0 = _approach_yaw(inst, "table")
     X_WT = inst.poses[tray]
     rim = inst.models[tray].inside["rim"]
+    ex.look_at("cup")
     yield from ex.walk_to(*ex.stance_for(X_WT.translation(), yaw0))
     for item, side in (("cup", "left"), ("block", "right")):
-        ex.look_at(ex.obj(item).translation())
+        ex.look_at(item)
         yield from ex.pick(item, (side,), lift=0.10)
         lateral = 0.05 if side == "left" else -0.05
         p_drop = X_WT @ np.array([0.0, lateral, rim + 0.09])
@@ -412,7 +473,7 @@ def ball_tossing(ex: ScriptedExpert, inst: TaskInstance):
     item, bin_, line = inst.spec.target["item"], inst.spec.target["into"], inst.spec.target["line"]
     yaw0 = _approach_yaw(inst, "table")
     p = ex.obj(item).translation()
-    ex.look_at(p)
+    ex.look_at(item)
     yield from ex.walk_to(*ex.stance_for(p, yaw0, -HAND_LATERAL))
     yield from ex.pick(item, ("right",), lift=0.12)
     back = ex.xy - 0.25 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
@@ -435,6 +496,7 @@ def ball_tossing(ex: ScriptedExpert, inst: TaskInstance):
         ex._ik_to("right", hand + sweep * k / 8, yaw_now, ex.hold_down)
         if k == 7:
             ex.cmd[ex.grip_idx["right"]] = 1.0
+            ex.holding = False
         yield
     ex.note("toss", hand=[round(float(v), 3) for v in ex._hand("right")])
     yield from ex.wait(2.0)
@@ -451,8 +513,8 @@ def _washer_stance(ex: ScriptedExpert, inst: TaskInstance, washer: str, p_W: np.
     """Face the washer with `p_W` in reach of the right hand, bring that hand in front of the
     opening at `height` (from over the lid: the ready hands reach beyond the washer's front),
     then squat and bend with the hand held there."""
-    yield from ex.walk_to(*ex.stance_for(p_W, _approach_yaw(inst, washer), -HAND_LATERAL))
     ex.look_at(p_W)
+    yield from ex.walk_to(*ex.stance_for(p_W, _approach_yaw(inst, washer), -HAND_LATERAL))
     front = _in_front(ex, p_W, 0.30)
     front[2] = height
     above = front.copy()
@@ -508,8 +570,8 @@ def clothes_retrieval(ex: ScriptedExpert, inst: TaskInstance):
     yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
     X_WB = inst.poses[basket]
     p_drop = X_WB @ np.array([0.0, 0.0, inst.models[basket].inside["rim"] + 0.20])
-    yield from ex.walk_to(*ex.stance_for(p_drop, _approach_yaw(inst, "basket_stand"), -HAND_LATERAL))
     ex.look_at(p_drop)
+    yield from ex.walk_to(*ex.stance_for(p_drop, _approach_yaw(inst, "basket_stand"), -HAND_LATERAL))
     yield from ex.move_hands({"right": p_drop}, speed=0.1)
     yield from ex.release(("right",))
     yield from ex.arms_home(("right",))
