@@ -115,13 +115,15 @@ class ScriptedExpert(TaskPolicy):
         return self._perturbed(self.cmd)
 
     def _perturbed(self, cmd: np.ndarray) -> np.ndarray:
-        """DART: a slowly varying perturbation of the arms, head, waist and velocities."""
+        """DART: a slowly varying perturbation of the arms, head, waist (yaw and pitch), pelvis
+        height and base velocities; the grippers are left alone (a perturbed grip drops the load)."""
         scale = np.zeros(self.layout.dim)
         for name in ("vx", "vy", "yaw_rate"):
             scale[self.layout.index(name)] = 0.5 * self.noise
         for s in SIDES:
             scale[self.arm_idx[s]] = self.noise
-        scale[[self.layout.index(n) for n in ("pan", "tilt", "yaw")]] = self.noise
+        scale[[self.layout.index(n) for n in ("pan", "tilt", "yaw", "pitch")]] = self.noise
+        scale[self.layout.index("pelvis_height")] = 0.25 * self.noise     # m: 7 mm RMS at noise 0.04
         self.perturb = 0.9 * self.perturb + 0.1 * self.rng.normal(0.0, 1.0, self.layout.dim) * scale * 3.0
         return np.clip(cmd + self.perturb, self.layout.low, self.layout.high)
 

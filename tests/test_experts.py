@@ -43,3 +43,10 @@ def test_dart_noise_labels_clean_commands():
     # The labels are the expert's clean commands: the arm channels hold still while it walks.
     arm = result.bundle.layout.spec.group_slices()["manip"]
     assert abs(rec["action"][-1, arm[0]:arm[1]] - rec["action"][-2, arm[0]:arm[1]]).max() < 1e-6
+    # What was executed carries the perturbation, on the posture channels too (Toy Storage's squat
+    # and lean depend on them), but never on the grippers.
+    layout = result.bundle.layout
+    for name in ("pelvis_height", "pitch", "yaw", "pan", "vx", "left_4"):
+        assert abs(expert.perturb[layout.index(name)]) > 1e-4, name
+    grippers = [i for i, ch in enumerate(layout.spec.channels) if ch.gripper]
+    assert abs(expert.perturb[grippers]).max() == 0.0
