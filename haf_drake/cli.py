@@ -351,6 +351,8 @@ def cmd_train(args) -> int:
         from .robots import controller_model
 
         probe = OpenLoopProbe(ds, held_out_episodes(val_ds), spec, controller_model(spec), seed=args.seed)
+    if hasattr(model, "stage_loss"):
+        model.stage_loss = args.haf_stage_loss
     summary = train(model, train_ds, cfg, args.out, resume=not args.restart, normalizer=normalizer,
                     val_dataset=val_ds, probe=probe, patience=args.patience)
     summary = {k: v for k, v in summary.items() if k not in ("history", "normalizer")}
@@ -422,6 +424,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--patience", type=int,
                    help="stop after this many validations without a better open-loop score on the held-out "
                         "episodes (hand error + 1 s of base velocity error, m); default: run all --steps")
+    p.add_argument("--haf-stage-loss", choices=["all", "sampled"], default="sampled",
+                   help="HAF variants: train all three stages on every sample (eq. 4) or one stage drawn per "
+                        "sample, counted three times (eq. 4 in expectation, 2 instead of 5 expert passes); "
+                        "default: sampled")
     p.add_argument("--no-augment", action="store_true",
                    help="train without image augmentation (random shift, brightness, contrast)")
     p.add_argument("--config", default="tiny", help="model preset: tiny | small | base | default; default: tiny")

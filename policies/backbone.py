@@ -54,6 +54,12 @@ class KVCache:
             tuple(torch.cat([a, b], dim=2) for a, b in zip(self.values, other.values)),
             torch.cat([self.key_mask, other.key_mask], dim=1), self.features)
 
+    def select(self, index: torch.Tensor) -> "KVCache":
+        """The cache of the batch entries ``index`` (a new cache; this one is left as it is)."""
+        pick = lambda t: None if t is None else t.index_select(0, index)  # noqa: E731
+        return KVCache(tuple(map(pick, self.keys)), tuple(map(pick, self.values)),
+                       pick(self.key_mask), pick(self.features))
+
     def repeat(self, n: int) -> "KVCache":
         """Each batch entry repeated n times (repeat_interleave), e.g. for many samples."""
         rep = lambda t: None if t is None else t.repeat_interleave(n, dim=0)  # noqa: E731

@@ -53,6 +53,7 @@ class HAFVLA(ChunkPolicyMixin, nn.Module):
         if variant not in VARIANT_ORDERS:
             raise ValueError(f"unknown HAF variant {variant!r}; one of {list(VARIANT_ORDERS)}")
         self.variant = variant
+        self.stage_loss = "all"        # training: "all" (eq. 4) or "sampled" (one stage a sample; compute_loss)
         self.base = FlowVLA(cfg, layout, state_dim, backbone)
         self.stage_embed = nn.Parameter(torch.zeros(NUM_STAGES, cfg.expert_width))
         order = VARIANT_ORDERS[variant]
@@ -116,10 +117,15 @@ class HAFVLA(ChunkPolicyMixin, nn.Module):
 
     # ------------------------------------------------------------------ training
     def compute_loss(self, batch: Mapping[str, Any], noise: torch.Tensor | None = None,
-                     tau: torch.Tensor | None = None,
-                     generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
+                     tau: torch.Tensor | None = None, generator: torch.Generator | None = None,
+                     stages: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
         """Eq. 4: equal-weight sum of the three masked stage losses. noise (3,B,H,D) and
-        tau (3,B) may be given for reproducibility."""
+        tau (3,B) may be given for reproducibility.
+
+        With ``stage_loss == "sampled"`` (or ``stages`` (B,) in 1..3 given) each sample trains one
+        stage, drawn uniformly, and its loss counts three times: eq. 4 in expectation, for two
+        expert passes a sample (the stage's velocity, and the teacher-forced caches below it)
+        instead of five."""
         cfg = self.config
         actions = batch["actions"].to(self.device, torch.float32)
         step_mask = batch.get("action_mask")
@@ -132,6 +138,10 @@ class HAFVLA(ChunkPolicyMixin, nn.Module):
             tau = torch.stack([sample_time(b, cfg.time_distribution, generator,
                                            (cfg.beta_a, cfg.beta_b))
                                for _ in range(NUM_STAGES)]).to(actions)
+        if stages is None and self.stage_loss == "sampled":
+            stages = torch.randint(1, NUM_STAGES + 1, (b,), generator=generator)
+        if stages is not None:
+            return self._sampled_stage_loss(actions, step_mask, cache, noise, tau, stages.to(self.device))
         extra, total, info = None, 0.0, {}
         for s in range(1, NUM_STAGES + 1):
             x, u = flow_targets(actions, noise[s - 1], tau[s - 1], self.stage_mask(s))
@@ -142,6 +152,33 @@ class HAFVLA(ChunkPolicyMixin, nn.Module):
             if s < NUM_STAGES:  # teacher forcing: caches from masked ground truth
                 c = self.encode_stage_cache(actions, s, cache, extra)
                 extra = c if extra is None else extra.concat(c)
+        info["loss"] = float(total.detach())
+        return total, info
+
+    def _sampled_stage_loss(self, actions, step_mask, cache, noise, tau, stages) -> tuple[torch.Tensor, dict]:
+        """Each sample's own stage loss, times the number of stages, averaged over the batch."""
+        b = actions.shape[0]
+        total, info = actions.new_zeros(()), {}
+        rows = torch.arange(b, device=actions.device)       # samples still needing a lower stage's cache
+        extra = None                                        # teacher-forced caches of those rows
+        for s in range(1, NUM_STAGES + 1):
+            mine = (stages[rows] == s).nonzero().squeeze(1)
+            if len(mine):
+                idx = rows[mine]
+                sub_extra = None if extra is None else extra.select(mine)
+                x, u = flow_targets(actions[idx], noise[s - 1][idx], tau[s - 1][idx], self.stage_mask(s))
+                loss_s = masked_flow_loss(self.velocity(x, tau[s - 1][idx], cache.select(idx), sub_extra, s), u,
+                                          None if step_mask is None else step_mask[idx])
+                total = total + NUM_STAGES * loss_s * (len(idx) / b)
+                info[f"loss_stage{s}"] = float(loss_s.detach())
+            if s < NUM_STAGES:
+                later = (stages[rows] > s).nonzero().squeeze(1)
+                if not len(later):
+                    break
+                sub_extra = None if extra is None else extra.select(later)
+                rows = rows[later]
+                c = self.encode_stage_cache(actions[rows], s, cache.select(rows), sub_extra)
+                extra = c if sub_extra is None else sub_extra.concat(c)
         info["loss"] = float(total.detach())
         return total, info
 

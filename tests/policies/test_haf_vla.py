@@ -159,3 +159,30 @@ def test_init_from_flow_matches_base_velocity(layout):
     z = torch.randn(3, 16, 25)
     assert torch.allclose(haf.sample_actions(obs, stage3_noise=z), base.sample_actions(obs, z),
                           atol=1e-5)
+
+
+def test_sampled_stage_loss_is_eq4_in_expectation(layout):
+    """One stage per sample, counted three times: the batch trained all on stage s gives 3 L_s,
+    so the mean over s is eq. 4's sum exactly; a mixed batch gives each sample its own stage
+    loss (the per-stage losses of the samples that drew it)."""
+    m = tiny_haf(layout)
+    batch = make_batch(layout)
+    b = batch["actions"].shape[0]
+    noise, tau = fixed_noise(layout, b)
+    full, info = m.compute_loss(batch, noise=noise, tau=tau)
+    per_stage = [m.compute_loss(batch, noise=noise, tau=tau, stages=torch.full((b,), s))[0] for s in (1, 2, 3)]
+    for s, loss in zip((1, 2, 3), per_stage):
+        assert float(loss.detach()) == pytest.approx(3 * info[f"loss_stage{s}"], rel=1e-5)
+    assert float(sum(per_stage).detach() / 3) == pytest.approx(float(full.detach()), rel=1e-5)
+    # Mixed: every sample's loss is what the full computation gives it for its stage.
+    stages = torch.tensor([3, 1, 2][:b] + [1] * max(0, b - 3))
+    mixed, _ = m.compute_loss(batch, noise=noise, tau=tau, stages=stages)
+    one = [[m.compute_loss({k: (v[i:i + 1] if torch.is_tensor(v) else v[i:i + 1]) for k, v in batch.items()},
+                           noise=noise[:, i:i + 1], tau=tau[:, i:i + 1])[1][f"loss_stage{s}"]
+            for s in (1, 2, 3)] for i in range(b)]
+    expected = sum(3 * one[i][int(stages[i]) - 1] for i in range(b)) / b
+    assert float(mixed.detach()) == pytest.approx(expected, rel=1e-4)
+    m.stage_loss = "sampled"
+    loss, _ = m.compute_loss(batch)
+    loss.backward()                                        # trains: gradients reach the stage embedding
+    assert m.stage_embed.grad is not None
