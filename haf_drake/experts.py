@@ -31,7 +31,9 @@ HEAD_TAU = 0.25             # s: the head's low-pass towards its gaze (a teleope
 HEAD_RATE = 1.2             # rad/s: and its rate limit
 HEAD_MARGIN = 0.03          # rad kept from the head's joint limits
 MAX_LEAN = 0.25             # rad of waist pitch added on an approach for what the head alone cannot see,
-CARRY_LEAN = 0.15           # and while carrying (a 0.25 lean tipped a carried basket off its place)
+CARRY_LEAN = 0.15           # and while carrying (a 0.25 lean tipped a carried basket off its place);
+                            # none for a cloth held at one point (pick_point): leaning while carrying
+                            # it lost the cloth on 5 of the first 11 Laundry Loading seeds
 LEAN_SLACK = 0.3            # rad below the image centre a target may sit before the waist leans
 SIDES = ("left", "right")
 
@@ -82,6 +84,7 @@ class ScriptedExpert(TaskPolicy):
         self.lean = 0.0                      # gaze lean added to it while walking to a stance (walk_to)
         self.leaning = False
         self.holding = False                 # between a pick and its release (a smaller lean)
+        self.carry_lean = CARRY_LEAN         # the lean allowed while holding (set by the pick)
         # IK restarts: the nominal arm and a forward-reaching one (elbow bent, hand ahead).
         mirror = {"left": 1.0, "right": -1.0}
         self.ready = {s: (layout.nominal[self.arm_idx[s]],
@@ -241,7 +244,7 @@ class ScriptedExpert(TaskPolicy):
         i_pan, i_tilt, i_pitch = (self.layout.index(n) for n in ("pan", "tilt", "pitch"))
         lo, hi = self.layout.low + HEAD_MARGIN, self.layout.high - HEAD_MARGIN
         pitch = float(np.arctan2(-u[2], u[0])) - self.waist_pitch       # what the head and the lean must add
-        max_lean = float(np.clip(hi[i_pitch] - self.waist_pitch, 0.0, CARRY_LEAN if self.holding else MAX_LEAN))
+        max_lean = float(np.clip(hi[i_pitch] - self.waist_pitch, 0.0, self.carry_lean if self.holding else MAX_LEAN))
         lean = float(np.clip(pitch - hi[i_tilt] - LEAN_SLACK, 0.0, max_lean)) if self.leaning else 0.0
         tilt = float(np.clip(pitch - lean, lo[i_tilt], hi[i_tilt]))
         t = self.waist_pitch + lean + tilt
@@ -363,7 +366,7 @@ class ScriptedExpert(TaskPolicy):
         yield from self.move_hands(targets, speed=0.08, settle=0.4, down=down)
         for s in sides:
             self.cmd[self.grip_idx[s]] = 0.0
-        self.holding = True
+        self.holding, self.carry_lean = True, CARRY_LEAN
         yield from self.wait(1.0)
         yield from self.move_hands({s: self._hand(s) + [0, 0, lift] for s in sides}, speed=0.08, down=down)
 
@@ -375,7 +378,7 @@ class ScriptedExpert(TaskPolicy):
         yield from self.move_hands({side: p_W - APPROACH * d + [0, 0, 0.03]}, speed=0.25, down=down)
         yield from self.move_hands({side: p_W}, speed=0.08, settle=0.4, down=down)
         self.cmd[self.grip_idx[side]] = 0.0
-        self.holding = True
+        self.holding, self.carry_lean = True, 0.0
         yield from self.wait(1.0)
         yield from self.move_hands({side: self._hand(side) + [0, 0, lift]}, speed=0.08, down=down)
 
