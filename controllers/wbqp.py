@@ -143,10 +143,6 @@ class WholeBodyQP:
         self.last_tau = np.zeros(na)
 
     @property
-    def solver_name(self) -> str:
-        return self.solver.name
-
-    @property
     def max_iter_solves(self) -> int:
         """Ticks that used an unconverged iterate with a tiny residual (OSQP only)."""
         return self.solver.max_iter_solves

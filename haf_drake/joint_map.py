@@ -54,8 +54,17 @@ class StateMap:
             pin_q.append(j.idx_q)
             pin_v.append(j.idx_v)
         self.drake_q, self.drake_v = np.array(drake_q), np.array(drake_v)
-        self._q_gather = self._v_gather = None     # one gather each for drake_to_pin, built on first use
         self.pin_q, self.pin_v = np.array(pin_q), np.array(pin_v)
+        # One gather each for drake_to_pin: Drake's [q; v] -> Pinocchio's q and v.
+        b, bv, nq = self.base_q0, self.base_v0, self.nq_drake
+        q_idx = np.zeros(self.robot.nq, dtype=int)
+        q_idx[0:3] = np.arange(b + 4, b + 7)
+        q_idx[3:7] = [b + 1, b + 2, b + 3, b]                 # wxyz -> xyzw
+        q_idx[self.pin_q] = self.drake_q
+        v_idx = np.zeros(self.robot.nv, dtype=int)
+        v_idx[0:6] = nq + np.r_[bv + 3:bv + 6, bv:bv + 3]      # [w_W, v_W] -> [v_W, w_W]
+        v_idx[self.pin_v] = nq + self.drake_v
+        self._q_gather, self._v_gather = q_idx, v_idx
         # Actuators, in the order of the instance's actuation input port -> Pinocchio actuated index.
         actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices(instance)]
         self.actuator_to_pin = np.array([robot.joint_index[a.joint().name()] for a in actuators], dtype=int)
@@ -66,16 +75,6 @@ class StateMap:
 
     def drake_to_pin(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Drake state [q; v] -> Pinocchio (q, v)."""
-        if self._q_gather is None:
-            b, bv, nq = self.base_q0, self.base_v0, self.nq_drake
-            q_idx = np.zeros(self.robot.nq, dtype=int)
-            q_idx[0:3] = np.arange(b + 4, b + 7)
-            q_idx[3:7] = [b + 1, b + 2, b + 3, b]                 # wxyz -> xyzw
-            q_idx[self.pin_q] = self.drake_q
-            v_idx = np.zeros(self.robot.nv, dtype=int)
-            v_idx[0:6] = nq + np.r_[bv + 3:bv + 6, bv:bv + 3]      # [w_W, v_W] -> [v_W, w_W]
-            v_idx[self.pin_v] = nq + self.drake_v
-            self._q_gather, self._v_gather = q_idx, v_idx
         q, v = x[self._q_gather], x[self._v_gather]
         qx, qy, qz, qw = q[3:7].tolist()
         q[3:7] /= math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
