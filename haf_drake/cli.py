@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 
@@ -200,7 +201,8 @@ def cmd_collect(args) -> int:
     summary = collect(args.task, args.episodes, args.out, robot=args.robot, noise=args.noise,
                       keep_failed=args.keep_failed, workers=args.workers, backend=resolve_backend(args),
                       ray_address=args.ray_address, first_seed=args.first_seed, duration=args.duration,
-                      qp_solver=args.qp_solver, allow_eval_seeds=args.allow_eval_seeds)
+                      qp_solver=args.qp_solver, allow_eval_seeds=args.allow_eval_seeds,
+                      takeover=args.takeover, switch_window=args.switch_window)
     print_table(summary, title=f"collect {args.task}")
     write_json(args.json, summary)
     return 0
@@ -272,6 +274,17 @@ def _sac_args(p) -> None:
     p.add_argument("--utd", type=int, default=20, help="SAC updates per new transition; default: 20")
 
 
+def _window(text: str) -> tuple[float, float]:
+    """`A-B` seconds with 0 <= A <= B (an argparse type)."""
+    try:
+        a, b = (float(v) for v in text.split("-"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected A-B in seconds, e.g. 4-16") from None
+    if not (math.isfinite(a) and math.isfinite(b) and 0.0 <= a <= b):
+        raise argparse.ArgumentTypeError(f"{text!r}: needs 0 <= A <= B")
+    return a, b
+
+
 def _vla_args(p) -> None:
     p.add_argument("--steer", metavar="STEER_RUN", help="haf:RUN / flow:RUN: steer the VLA with this `haf-drake steer` run")
     p.add_argument("--latency", default="none",
@@ -325,7 +338,10 @@ def cmd_train(args) -> int:
         torch.set_num_threads(args.threads)
     spec = load_robot_spec(args.robot)
     layout = ActionLayout(spec.group_slices())
-    ds = DemoDataset(args.data, horizon=args.horizon, cache_bytes=int(args.cache_gb * 2**30))
+    from .oracle import ORACLE_KEY
+
+    ds = DemoDataset(args.data, horizon=args.horizon, cache_bytes=int(args.cache_gb * 2**30),
+                     state_features=("observation.state", ORACLE_KEY) if args.oracle else ("observation.state",))
     if ds.action_dim != len(spec.channels):
         raise ValueError(f"the datasets hold {ds.action_dim}-dimensional actions, robot {spec.name!r} has "
                          f"{len(spec.channels)} command channels")
@@ -337,7 +353,11 @@ def cmd_train(args) -> int:
     train_ds, val_ds = split_dataset(ds, cfg.val_fraction, cfg.seed, cfg.val_episodes)
     normalizer = ds.compute_normalizer(train_ds.indices)
     if args.init:
-        base_ckpt = ckpt.load(args.init, expect_layout=layout, expect_robot=spec.name, expect_state_dim=ds.state_dim)
+        base_ckpt = ckpt.load(args.init, expect_layout=layout, expect_robot=spec.name,
+                              expect_state_dim=ds.state_features["observation.state"])
+        if ckpt.state_features(base_ckpt.meta) != ds.state_features:
+            raise ValueError(f"--init {args.init} reads state {ckpt.state_features(base_ckpt.meta)}, these "
+                             f"datasets give {ds.state_features} (--oracle must match the base model's)")
         base = base_ckpt.model
         model = haf_from_flow(base, args.policy) if args.policy.startswith("haf") else base
         if not args.renormalize:      # fine-tuning keeps the units the base model was trained in
@@ -345,6 +365,7 @@ def cmd_train(args) -> int:
     else:
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
                              language=args.language)
+    model.state_features = ds.state_features
     probe = None
     if val_ds is not None:
         from .open_loop import OpenLoopProbe
@@ -360,6 +381,8 @@ def cmd_train(args) -> int:
     held = held_out_episodes(val_ds)
     summary["val_episodes"] = [{"root": ds.episodes[e]["root"], "episode_index": int(ds.episodes[e]["episode_index"])}
                                for e in held]
+    summary["state_features"] = ds.state_features
+    summary["oracle_perception"] = bool(args.oracle)
     summary["normalizer_from"] = args.init if args.init and not args.renormalize else "training episodes"
     print_table({"policy": args.policy, "episodes": len(ds.episodes), "held_out_episodes": len(held),
                  "samples": len(ds), **{k: v for k, v in summary.items() if k != "val_episodes"}},
@@ -401,6 +424,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-eval-seeds", action="store_true",
                    help="also collect on the evaluation seeds 100-199 (never for data a policy is evaluated against)")
     p.add_argument("--duration", type=float, help="cut episodes at this many simulated seconds (default: the task's)")
+    p.add_argument("--takeover", metavar="POLICY",
+                   help="expert takeover (DAgger): POLICY (e.g. flow:RUN) drives until a seeded switch time in "
+                        "--switch-window, then the expert takes over from the milestones reached; only the "
+                        "expert's segment of successful episodes is kept")
+    p.add_argument("--switch-window", type=_window, metavar="A-B",
+                   help="--takeover: switch times drawn uniformly in A-B simulated seconds; default: 4-16")
     p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
     p.add_argument("--json", metavar="PATH", help="write the collection summary to PATH")
     _qp_solver_arg(p, "osqp")
@@ -428,6 +457,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="HAF variants: train all three stages on every sample (eq. 4) or one stage drawn per "
                         "sample, counted three times (eq. 4 in expectation, 2 instead of 5 expert passes); "
                         "default: sampled")
+    p.add_argument("--oracle", action="store_true",
+                   help="oracle-perception variant: the target item's grasp point and its goal, in the pelvis "
+                        "heading frame (privileged simulator poses), appended to the state")
     p.add_argument("--no-augment", action="store_true",
                    help="train without image augmentation (random shift, brightness, contrast)")
     p.add_argument("--config", default="tiny", help="model preset: tiny | small | base | default; default: tiny")

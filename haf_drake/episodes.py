@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .executor import is_error, run_map
+from .oracle import ORACLE_KEY, ORACLE_NAMES
 
 FPS = 20
 EVAL_SEEDS = range(100, 200)            # held out for evaluation: never collected into a dataset
@@ -36,6 +37,7 @@ class RolloutConfig:
     latency: str | float = "none"       # VLA chunks take effect after: none | measured | seconds
     qp_solver: str = "osqp"             # the whole-body QP's solver
     execute: int = 40                   # VLA commands executed per chunk (of H), as the paper
+    takeover_at: float | None = None    # expert takeover: `policy` drives until then, the expert after
 
 
 def check_steer(policy: str, steer: str | None) -> None:
@@ -78,7 +80,13 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     """Run one episode from its config (inside a worker); the recording rides along if asked."""
     from .rollout import run_task_episode
 
-    policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute)
+    if cfg.takeover_at is None:
+        policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute)
+    else:
+        from .takeover import TakeoverPolicy
+
+        learner = make_policy(cfg.policy, cfg.seed, 0.0, cfg.latency, cfg.steer, cfg.execute)
+        policy = TakeoverPolicy(learner, cfg.takeover_at, noise=cfg.noise, seed=cfg.seed)
     result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
                               duration=cfg.duration, record_html=cfg.record_html, qp_solver=cfg.qp_solver)
     out = dict(result.summary, policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency,
@@ -115,7 +123,8 @@ def _writer(out: Path, task: str, robot: str):
     inst = sample_instance(load_task(task), 0)
     return LeRobotWriter(out, fps=FPS, robot=robot, task=task, state_names=proprio_names(model),
                          action_names=list(layout.names), image_shape=(spec.camera.height, spec.camera.width, 3),
-                         extra_features={"observation.privileged.object_poses": object_pose_names(inst)})
+                         extra_features={"observation.privileged.object_poses": object_pose_names(inst),
+                                         ORACLE_KEY: list(ORACLE_NAMES)})
 
 
 def _attempts_path(out: Path) -> Path:
@@ -137,18 +146,31 @@ def _attempted(out: Path) -> dict[int, dict]:
 def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", noise: float = 0.0,
             keep_failed: bool = False, workers: int = 1, backend: str = "serial", ray_address: str | None = None,
             max_attempts_factor: float = 2.0, first_seed: int = 0, duration: float | None = None,
-            progress: bool = True, qp_solver: str = "osqp", allow_eval_seeds: bool = False) -> dict:
+            progress: bool = True, qp_solver: str = "osqp", allow_eval_seeds: bool = False,
+            takeover: str | None = None, switch_window: tuple[float, float] | None = None) -> dict:
     """Collect `episodes` demonstrations of `task` into `out` (resumable; one seed per episode).
 
     Seeds run from `first_seed` upwards, skipping the evaluation seeds (EVAL_SEEDS, 100-199)
-    unless `allow_eval_seeds`; at most `max_attempts_factor` x `episodes` seeds are tried."""
+    unless `allow_eval_seeds`; at most `max_attempts_factor` x `episodes` seeds are tried.
+    `takeover` (a policy name): expert takeover (:mod:`.takeover`): that policy drives until a
+    seeded switch time in `switch_window`, the expert finishes; only its segment is kept, and
+    only when the whole task succeeds."""
     from .tasks import load_task
+    from .takeover import DEFAULT_WINDOW, switch_time
 
     load_task(task)                                    # unknown task: the valid ones are listed
+    window = tuple(switch_window or DEFAULT_WINDOW)
+    if takeover is not None:
+        make_policy(takeover, 0)                       # an unknown policy or missing run: refused now
+        switch_time(0, window)                         # a bad window: refused now
     t0 = time.perf_counter()
     out = Path(out)
     writer = _writer(out, task, robot)                 # refuses a folder of another task or robot
     attempted = _attempted(out)
+    others = {r.get("takeover") for r in attempted.values()} - {takeover}
+    if others:
+        raise ValueError(f"{out} holds episodes collected with takeover={others.pop()!r}, not {takeover!r}: "
+                         "use another folder")
     kept = set(writer.finished_seeds())
     skipped = () if allow_eval_seeds else EVAL_SEEDS
     budget = int(np.ceil(episodes * max_attempts_factor))
@@ -160,15 +182,21 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
             print(f"rollout failed: {r['error']}")
             return
         rec = r.pop("recording")
-        ok = success(r)
+        ok = success(r) and (takeover is None or r["taken_over"])
         row = {k: r[k] for k in ("seed", "score", "milestones", "fell", "duration_s", "wall_time_s")}
-        if ok or keep_failed:
+        if takeover is not None:
+            row.update(takeover=takeover, **{k: r[k] for k in ("switch_t", "taken_over", "milestones_at_switch",
+                                                               "takeover_refused")})
+        if (ok or keep_failed) and len(rec["action"]) > 0:
             writer.add_episode(rec["frames"], rec["state"], rec["action"], r["instruction"], seed=r["seed"],
                                score=r["score"], milestones=r["milestones"], success=ok, fell=r["fell"],
-                               ood=r["ood"], extras={"observation.privileged.object_poses": rec["object_poses"]},
-                               info={k: r[k] for k in ("milestone_times_s", "duration_s", "noise")})
+                               ood=r["ood"], extras={"observation.privileged.object_poses": rec["object_poses"],
+                                                                   ORACLE_KEY: rec["oracle"]},
+                               info={k: r[k] for k in ("milestone_times_s", "duration_s", "noise")}
+                               | ({} if takeover is None else
+                                  {"takeover": takeover, **{k: r[k] for k in ("switch_t", "milestones_at_switch")}}))
             kept.add(r["seed"])
-        row["kept"] = ok or keep_failed
+        row["kept"] = (ok or keep_failed) and len(rec["action"]) > 0
         with _attempts_path(out).open("a") as f:
             f.write(json.dumps(row) + "\n")
         attempted[r["seed"]] = row
@@ -176,7 +204,8 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     todo = iter(s for s in seeds if s not in attempted)
     while len(kept) < episodes:
         batch = [RolloutConfig(task, seed, noise=noise, robot=robot, record=True, duration=duration,
-                               qp_solver=qp_solver)
+                               qp_solver=qp_solver, policy=takeover or "scripted",
+                               takeover_at=None if takeover is None else switch_time(seed, window))
                  for seed in itertools.islice(todo, episodes - len(kept))]
         if not batch:
             break

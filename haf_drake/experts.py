@@ -48,13 +48,17 @@ def _fingers_dir(yaw: float, down: float = np.pi / 4) -> np.ndarray:
 
 
 class ScriptedExpert(TaskPolicy):
-    """One expert for all tasks; `noise` (rad or m/s scale) turns on DART perturbations."""
+    """One expert for all tasks; `noise` (rad or m/s scale) turns on DART perturbations.
+
+    `resume` (expert takeover): take the task over mid-episode with that many milestones already
+    reached, from the state the robot is in (see :func:`resume_script`)."""
 
     uses_camera = False
 
-    def __init__(self, noise: float = 0.0, seed: int = 0):
+    def __init__(self, noise: float = 0.0, seed: int = 0, resume: int | None = None):
         self.noise = float(noise)
         self.seed = seed
+        self.resume = resume
 
     # -- TaskPolicy
     def reset(self, inst: TaskInstance, layout: CommandLayout, robot) -> None:
@@ -89,12 +93,21 @@ class ScriptedExpert(TaskPolicy):
         mirror = {"left": 1.0, "right": -1.0}
         self.ready = {s: (layout.nominal[self.arm_idx[s]],
                           np.array([0.0, 0.3 * mirror[s], 0.0, -1.4, 0.0, 0.0, 0.0])) for s in SIDES}
-        self.script = self._run(SCRIPTS[inst.spec.name])
+        if self.resume is None:
+            self.script = self._run(SCRIPTS[inst.spec.name])
+        else:
+            self.script = resume_script(self, inst, self.resume)
 
     def _run(self, script):
         """Raise the hands above table height first (hanging hands sit just under a table top)."""
         yield from self.arms_ready()
         yield from script(self, self.inst)
+
+    def take_over(self, cmd: np.ndarray) -> None:
+        """Continue from the command the robot was last given (the learner's), not the nominal."""
+        self.cmd = np.clip(np.asarray(cmd, float).copy(), self.layout.low, self.layout.high)
+        self.last_label = self.cmd.copy()
+        self.waist_pitch = float(self.cmd[self.layout.index("pitch")])
 
     def act(self, obs: Observation) -> np.ndarray:
         self.obs = obs
@@ -399,15 +412,28 @@ def _approach_yaw(inst: TaskInstance, fixture: str) -> float:
     return float(np.arctan2(R[1, 0], R[0, 0]))
 
 
+def _lateral(sides) -> float:
+    return 0.0 if len(sides) == 2 else (HAND_LATERAL if sides[0] == "left" else -HAND_LATERAL)
+
+
 def _transfer(ex: ScriptedExpert, inst: TaskInstance, sides):
-    item, table = inst.spec.target["item"], inst.spec.target["onto"]
+    yield from _transfer_pick(ex, inst, sides)
+    yield from _transfer_place(ex, inst, sides)
+
+
+def _transfer_pick(ex: ScriptedExpert, inst: TaskInstance, sides):
+    item = inst.spec.target["item"]
     yaw0 = _approach_yaw(inst, "table_a")
     p_item = ex.obj(item).translation()
-    lateral = 0.0 if len(sides) == 2 else (HAND_LATERAL if sides[0] == "left" else -HAND_LATERAL)
     ex.look_at(item)
-    yield from ex.walk_to(*ex.stance_for(p_item, yaw0, lateral))
+    yield from ex.walk_to(*ex.stance_for(p_item, yaw0, _lateral(sides)))
     yield from ex.pick(item, sides)
-    # Back off from the table, then walk to the destination.
+
+
+def _transfer_place(ex: ScriptedExpert, inst: TaskInstance, sides):
+    """Back off from the table, walk to the destination, put the item down."""
+    item, table = inst.spec.target["item"], inst.spec.target["onto"]
+    lateral = _lateral(sides)
     X_WS = inst.surface_pose(table)
     at = inst.spec.target.get("at", [0.0, 0.0])
     p_place = X_WS @ np.array([at[0], at[1], 0.0])
@@ -436,13 +462,22 @@ def basket_transfer(ex: ScriptedExpert, inst: TaskInstance):
 
 
 def toy_storage(ex: ScriptedExpert, inst: TaskInstance):
-    item, box = inst.spec.target["item"], inst.spec.target["into"]
+    yield from _toy_pick(ex, inst)
+    yield from _toy_place(ex, inst)
+
+
+def _toy_pick(ex: ScriptedExpert, inst: TaskInstance):
+    item = inst.spec.target["item"]
     yaw0 = _approach_yaw(inst, "low_table")
     p = ex.obj(item).translation()
     ex.look_at(item)
     yield from ex.walk_to(*ex.stance_for(p, yaw0, -HAND_LATERAL))
     yield from ex.posture(squat=-0.12, pitch=0.35, settle=2.5)
     yield from ex.pick(item, ("right",), lift=0.12)
+
+
+def _toy_place(ex: ScriptedExpert, inst: TaskInstance):
+    box = inst.spec.target["into"]
     yield from ex.posture(squat=0.0, pitch=0.1, settle=2.0)
     back = ex.xy - 0.25 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
     yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
@@ -584,3 +619,38 @@ def clothes_retrieval(ex: ScriptedExpert, inst: TaskInstance):
 
 SCRIPTS = {f.__name__: f for f in (box_transfer, basket_transfer, toy_storage, table_tidy, ball_tossing,
                                    laundry_loading, clothes_retrieval)}
+
+# Expert takeover: what is left of each task once the learner has reached some milestones, as
+# (the hands that hold the item, the script of the rest). Milestone 0 of every task listed is
+# "the item is held"; milestone 1 (held at the destination) leaves the same rest.
+_PLACE_PHASES = {"basket_transfer": (("right",), lambda ex, inst: _transfer_place(ex, inst, ("right",))),
+                 "box_transfer": (("left", "right"), lambda ex, inst: _transfer_place(ex, inst, ("left", "right"))),
+                 "toy_storage": (("right",), _toy_place)}
+
+
+def resumable(task: str, milestones: int) -> bool:
+    """Whether the expert can take `task` over with `milestones` already reached."""
+    return milestones == 0 or (task in _PLACE_PHASES and milestones in (1, 2))
+
+
+def resume_script(ex: ScriptedExpert, inst: TaskInstance, milestones: int):
+    """The expert's script from the state a learner left: with nothing reached, stop, stand up,
+    open the hands and do the whole task; with the item held, keep holding it and do the rest."""
+    task = inst.spec.name
+    if not resumable(task, milestones):
+        raise ValueError(f"the expert cannot take {task} over after {milestones} milestones")
+    ex.set(walk=0.0, vx=0.0, vy=0.0, yaw_rate=0.0)
+    ex.note("takeover", milestones=milestones)
+    nominal = {n: float(ex.layout.nominal[ex.layout.index(n)]) for n in ("pelvis_height", "pitch", "yaw")}
+    if milestones == 0:
+        for s in SIDES:
+            ex.cmd[ex.grip_idx[s]] = 1.0
+        yield from ex.posture(squat=nominal["pelvis_height"], pitch=nominal["pitch"], waist_yaw=nominal["yaw"],
+                              settle=1.0)
+        yield from ex._run(SCRIPTS[task])
+        return
+    sides, place = _PLACE_PHASES[task]
+    ex.holding, ex.carry_lean = True, CARRY_LEAN
+    ex.hold_down = ex.grasp_pitch(np.mean([ex._hand(s) for s in sides], axis=0))
+    yield from ex.posture(waist_yaw=nominal["yaw"], settle=0.5)
+    yield from place(ex, inst)

@@ -20,6 +20,7 @@ from pydrake.systems.sensors import ImageRgba8U
 from controllers.command import CommandLayout
 
 from .observation import proprioception
+from .oracle import oracle_state
 from .plant import PlantConfig
 from .scene import PlacedObject, add_object, set_start_pose
 from controllers.controller import ControllerConfig
@@ -46,7 +47,10 @@ class Observation:
 
 
 class TaskPolicy:
-    """What a policy implements to drive a task rollout."""
+    """What a policy implements to drive a task rollout. A recorded rollout keeps the ticks
+    from `record_from` (simulated seconds) on."""
+
+    record_from: float = 0.0
 
     def reset(self, inst: TaskInstance, layout: CommandLayout, robot) -> None:
         raise NotImplementedError
@@ -108,13 +112,17 @@ class PolicyCommandSystem(LeafSystem):
         self.states: list[np.ndarray] = []
         self.actions: list[np.ndarray] = []
         self.object_poses: list[np.ndarray] = []
+        self.oracle: list[np.ndarray] = []
+        self.inst: TaskInstance | None = None
         self.policy_wall_s: list[float] = []
         self.last_scene: SceneState | None = None
 
     def _update(self, context, discrete_state) -> None:
         x = self.state_port.Eval(context)
         scene, q, v = self.reader.read(x, context.get_time())
-        want = self.record or self.policy.wants_image(self.tick)
+        t = context.get_time()
+        recording = self.record and t >= self.policy.record_from - 1e-9
+        want = recording or self.policy.wants_image(self.tick)
         image = None
         if want and self.image_port.HasValue(context):
             image = np.array(self.image_port.Eval(context).data[:, :, :3], copy=True)
@@ -124,28 +132,32 @@ class PolicyCommandSystem(LeafSystem):
         self.policy_wall_s.append(time.perf_counter() - t0)
         discrete_state.set_value(self._cmd, cmd)
         self.last_scene = scene
-        if self.record:
+        if recording:
             self.frames.append(image)
             self.states.append(obs.state)
             # DART: a noisy expert executes `cmd` but labels the step with its clean command.
             label = getattr(self.policy, "last_label", None)
             self.actions.append(np.asarray(cmd if label is None else label, np.float32))
             self.object_poses.append(_flat_poses(scene))
+            self.oracle.append(oracle_state(self.inst, scene))
         self.tick += 1
 
 
+POSE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz")
+
+
 def _flat_poses(scene: SceneState) -> np.ndarray:
-    """Each free object's first body as (x, y, z, qw, qx, qy, qz), in sorted name order."""
+    """The pelvis, then each free object's first body, as (x, y, z, qw, qx, qy, qz); objects in
+    sorted name order."""
     out = []
-    for name in sorted(scene.objects):
-        X = scene.objects[name][0]
+    for X in [scene.pelvis] + [scene.objects[name][0] for name in sorted(scene.objects)]:
         out += list(X.translation()) + list(X.rotation().ToQuaternion().wxyz())
     return np.array(out, np.float32)
 
 
 def object_pose_names(inst: TaskInstance) -> list[str]:
     free = sorted(n for n, m in inst.models.items() if not m.static)
-    return [f"{n}.{c}" for n in free for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+    return [f"{n}.{c}" for n in ["pelvis"] + free for c in POSE_FIELDS]
 
 
 class TaskMonitor:
@@ -228,7 +240,7 @@ def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = Fa
     bundle = _build(robot, command_system, add_scene, connect, systems, session,
                     camera=record or _policy_wants_camera(policy), qp_solver=qp_solver)
     system = systems["policy"]
-    system.instruction = inst.instruction
+    system.instruction, system.inst = inst.instruction, inst
     reader = SceneReader(bundle, placed)
     system.reader = reader
     policy.reset(inst, bundle.layout, bundle.handles.robot)
@@ -251,10 +263,14 @@ def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = Fa
         summary["record"] = str(session.save(record_html))
     result = EpisodeResult(summary, bundle, inst, system)
     if record:
+        def stacked(rows: list, dtype=np.float32) -> np.ndarray:   # nothing recorded: zero rows
+            return np.stack(rows).astype(dtype) if rows else np.zeros((0,), dtype)
+
         result.recording = {
-            "frames": np.stack(system.frames).astype(np.uint8),
-            "state": np.stack(system.states), "action": np.stack(system.actions),
-            "object_poses": np.stack(system.object_poses), "object_pose_names": object_pose_names(inst),
+            "frames": stacked(system.frames, np.uint8),
+            "state": stacked(system.states), "action": stacked(system.actions),
+            "object_poses": stacked(system.object_poses), "object_pose_names": object_pose_names(inst),
+            "oracle": stacked(system.oracle),
         }
     return result
 

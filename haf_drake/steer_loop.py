@@ -56,7 +56,7 @@ class SteeredVLAPolicy(ChunkedVLAPolicy):
 
     def predict(self, obs) -> tuple[np.ndarray, float]:
         t0 = time.perf_counter()
-        out = self.steering.act(self.policy.observation(obs.image, obs.state, obs.instruction), self.deterministic)
+        out = self.steering.act(self.policy.observation(obs.image, self.model_state(obs), obs.instruction), self.deterministic)
         chunk = self.policy.to_robot_units(out["actions"])
         self.features.append(out["features"][0].numpy())
         self.latents.append(out["z"][0].numpy())
@@ -201,6 +201,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
     import torch
     from tqdm import tqdm
 
+    from policies import checkpoint as ckpt
     from policies.demo_dataset import DemoDataset
     from policies.steer.sac import ReplayBuffer, SACConfig, SpectralSAC, episode_transitions
     from policies.steer.steering import (build_offline_buffer, feature_dim, freeze, load_steer_run,
@@ -248,7 +249,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
             held = json.loads((root / "meta" / "info.json").read_text()).get("haf_task")
             if held != task:
                 raise ValueError(f"{root} holds demonstrations of {held!r}, not {task!r}")
-        ds = DemoDataset(roots, horizon=lp.horizon)
+        ds = DemoDataset(roots, horizon=lp.horizon, state_features=list(ckpt.state_features(lp.meta)))
         if not 0 <= bc_holdout < len(ds.episodes):
             raise ValueError(f"--bc-holdout {bc_holdout}: needs 0 <= N < {len(ds.episodes)} (the demonstrations)")
         codec = _make_codec(method, lp.horizon, lp.layout.dim, k, fill)

@@ -178,6 +178,15 @@ def _over_surface(p_W: np.ndarray, inst: TaskInstance, fixture: str, margin: flo
     return bool(abs(p[0]) <= top[0] / 2 + margin and abs(p[1]) <= top[1] / 2 + margin)
 
 
+def grasp_points(inst: TaskInstance, s: SceneState, item: str) -> list[np.ndarray]:
+    """Where a hand holds the item (world): its grasp points, or each body's origin (a chain)."""
+    grasp = inst.models[item].grasp
+    if inst.models[item].chain is not None or not grasp:
+        return [X.translation() for X in s.objects[item]]
+    X = s.objects[item][0]
+    return [X @ np.asarray(p, float) for p in grasp.values()]
+
+
 class Scorer:
     """Three ordered milestones for one task instance, latched as they are reached."""
 
@@ -220,12 +229,7 @@ class Scorer:
         return float(self._p(s, item)[2]) > self.z0[item] + dz
 
     def _grasp_points(self, s: SceneState, item: str) -> list[np.ndarray]:
-        """Where a hand holds the item: its grasp points, or each body's origin (a chain)."""
-        grasp = self.inst.models[item].grasp
-        if self.inst.models[item].chain is not None or not grasp:
-            return [X.translation() for X in s.objects[item]]
-        X = s.objects[item][0]
-        return [X @ np.asarray(p, float) for p in grasp.values()]
+        return grasp_points(self.inst, s, item)
 
     def _hand_near(self, s: SceneState, item: str, side: str | None = None, d: float = HOLD_DISTANCE) -> bool:
         pts = self._grasp_points(s, item)

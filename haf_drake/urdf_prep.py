@@ -14,6 +14,7 @@ The converted meshes are licensed CC BY-NC-ND with the robot: they stay in the c
 from __future__ import annotations
 
 import hashlib
+import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -46,7 +47,7 @@ def _mesh_to_obj(mesh_path: Path, out_dir: Path, robots_dir: Path) -> Path:
 
         out.parent.mkdir(parents=True, exist_ok=True)
         mesh = trimesh.load(mesh_path, force="mesh")
-        tmp = out.with_suffix(".tmp.obj")
+        tmp = out.with_suffix(f".{os.getpid()}.tmp.obj")  # per process: parallel runs may race here
         mesh.export(tmp, file_type="obj", include_normals=True)
         tmp.replace(out)
     return out
@@ -179,7 +180,7 @@ def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True, variant: str =
             links[finger].append(_collision(f"{finger}_pad", xyz, box, FINGER_FRICTION))
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
+    tmp = out.with_suffix(f".{os.getpid()}.tmp")
     tree.write(tmp, encoding="unicode", xml_declaration=True)
     tmp.replace(out)
     return out

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from .oracle import ORACLE_KEY, oracle_state
 from .rollout import Observation, TaskPolicy
 
 COMMAND_PERIOD = 0.05
@@ -52,8 +53,10 @@ class ChunkedVLAPolicy(TaskPolicy):
         self.latencies_s: list[float] = []
         self.executed: list[np.ndarray] = []
         self.joint_channels: list[int] = []
+        self.oracle_perception, self.inst = False, None    # set from the checkpoint on reset
 
     def reset(self, inst, layout, robot) -> None:
+        from policies import checkpoint as ckpt
         from policies.layout import ActionLayout
         from policies.runtime import LoadedPolicy
 
@@ -68,6 +71,13 @@ class ChunkedVLAPolicy(TaskPolicy):
         if self.policy.horizon < self.execute:
             raise ValueError(f"{self.run}: horizon {self.policy.horizon} is shorter than the {self.execute} "
                              "commands executed per chunk")
+        features = list(ckpt.state_features(self.policy.meta))
+        unknown = [k for k in features[1:] if k != ORACLE_KEY]
+        if features[0] != ckpt.PROPRIO_KEY or unknown:
+            raise ValueError(f"{self.run} reads state features {features}; the closed loop gives "
+                             f"{ckpt.PROPRIO_KEY} and {ORACLE_KEY} only")
+        self.oracle_perception = ORACLE_KEY in features
+        self.inst = inst
         self.layout = layout
         self.chunk: np.ndarray | None = None      # the chunk being played, and where in it
         self.index = 0
@@ -102,11 +112,19 @@ class ChunkedVLAPolicy(TaskPolicy):
 
     def predict(self, obs: Observation) -> tuple[np.ndarray, float]:
         """A chunk (H, D) in robot units for this observation, and the seconds it took."""
-        chunk = self.policy.predict_chunk(obs.image, obs.state, obs.instruction)
+        chunk = self.policy.predict_chunk(obs.image, self.model_state(obs), obs.instruction)
         return chunk, self.policy.last_latency_s
+
+    def model_state(self, obs: Observation) -> np.ndarray:
+        """The model's state input: the proprioception, then (oracle-perception variant only)
+        the privileged target and goal positions."""
+        if not self.oracle_perception:
+            return obs.state
+        return np.concatenate([obs.state, oracle_state(self.inst, obs.scene)])
 
     def episode_stats(self) -> dict:
         """What a rollout reports about this policy: latency and command smoothness."""
         lat = np.asarray(self.latencies_s)
         return {"chunks": len(lat), "latency_ms_mean": 1e3 * float(lat.mean()) if len(lat) else None,
+                "oracle_perception": self.oracle_perception,
                 **command_jerk(np.asarray(self.executed), self.joint_channels)}

@@ -76,10 +76,22 @@ def git_commit() -> str | None:
     return sha + ("-dirty" if dirty else "")
 
 
+PROPRIO_KEY = "observation.state"
+
+
+def state_features(meta: Mapping[str, Any]) -> dict[str, int]:
+    """What a checkpoint's state input is made of: feature key -> width, in order (checkpoints
+    without the field read the proprioception alone)."""
+    return dict(meta.get("state_features") or {PROPRIO_KEY: int(meta["state_dim"])})
+
+
 def model_meta(model: nn.Module, robot: str) -> dict[str, Any]:
+    features = model.state_features or {PROPRIO_KEY: int(model.state_dim)}
+    if sum(features.values()) != int(model.state_dim):
+        raise ValueError(f"state features {features} do not add up to state_dim {model.state_dim}")
     return {"format_version": FORMAT_VERSION, "model_kind": model.kind,
             "model_config": model.config.to_dict(), "action_layout": model.layout.to_dict(),
-            "robot": robot, "state_dim": int(model.state_dim)}
+            "robot": robot, "state_dim": int(model.state_dim), "state_features": dict(features)}
 
 
 def save_checkpoint(path: str | Path, model: nn.Module, normalizer: Normalizer, robot: str,
@@ -166,9 +178,10 @@ def check_compatible(meta: Mapping[str, Any], expect_layout: ActionLayout | None
         diff = ActionLayout.from_dict(meta["action_layout"]).describe_difference(expect_layout)
         if diff:
             raise CheckpointMismatch(f"{where} {diff} (checkpoint vs expected)")
-    if expect_state_dim is not None and int(meta["state_dim"]) != int(expect_state_dim):
-        raise CheckpointMismatch(f"{where} state_dim differs: {meta['state_dim']} vs expected "
-                                 f"{expect_state_dim}")
+    proprio = state_features(meta).get(PROPRIO_KEY)
+    if expect_state_dim is not None and proprio != int(expect_state_dim):
+        raise CheckpointMismatch(f"{where} state_dim differs: {proprio} vs expected "
+                                 f"{expect_state_dim} ({PROPRIO_KEY})")
 
 
 def verify_files(path: Path, meta: Mapping[str, Any], names=(WEIGHTS, STATS)) -> None:
@@ -207,6 +220,11 @@ def load(path: str | Path, expect_layout: ActionLayout | None = None,
     except RuntimeError as e:
         raise CheckpointError(f"weights in {path} do not fit a {meta['model_kind']} model "
                               f"with its config: {e}") from e
+    features = state_features(meta)
+    if sum(features.values()) != int(meta["state_dim"]):
+        raise CheckpointError(f"{path / CONFIG}: state_features {features} do not add up to "
+                              f"state_dim {meta['state_dim']}")
+    model.state_features = features
     return Checkpoint(model.to(map_location).eval(), normalizer, meta, path)
 
 

@@ -120,14 +120,20 @@ class DemoDataset(Dataset):
         image_key: video feature giving the item's image.
         cache_frames: keep decoded episodes in an LRU cache (else decode on every item).
         cache_bytes: bound of that cache (the most recent episode is always kept).
+        state_features: float vector features concatenated, in order, into each item's
+            "state" (default: the proprioception alone; the oracle-perception variant adds
+            ``observation.privileged.oracle``).
     """
 
     def __init__(self, roots: str | Path | Iterable[str | Path], horizon: int = 100, *,
                  image_key: str = "observation.images.head", cache_frames: bool = True,
-                 cache_bytes: int = 512 * 2**20):
+                 cache_bytes: int = 512 * 2**20, state_features: Sequence[str] = (STATE_KEY,)):
         paths = [roots] if isinstance(roots, (str, Path)) else list(roots)
         if not paths:
             raise ValueError("DemoDataset needs at least one root")
+        self.state_keys = list(state_features)
+        if not self.state_keys or self.state_keys[0] != STATE_KEY:
+            raise ValueError(f"state_features must start with {STATE_KEY!r}, got {self.state_keys}")
         self.horizon, self.image_key = int(horizon), image_key
         self.cache_frames, self.cache_bytes = cache_frames, int(cache_bytes)
         self._roots = [_Root(Path(p)) for p in paths]
@@ -145,9 +151,17 @@ class DemoDataset(Dataset):
         first = self._roots[0]
         if self.image_key not in first.info["features"]:
             raise ValueError(f"{first.path} has no feature {self.image_key!r}")
-        key = lambda r: {"fps": r.info["fps"], "state names": r.state_names,  # noqa: E731
+        key0 = lambda r: {"fps": r.info["fps"], "state names": r.state_names,  # noqa: E731
                          "action names": r.action_names,
                          "image shape": r.info["features"].get(self.image_key, {}).get("shape")}
+        for root in self._roots:
+            feats = root.info["features"]
+            missing = [k for k in self.state_keys if k not in feats or feats[k]["dtype"] != "float32"]
+            if missing:
+                raise ValueError(f"{root.path} has no float feature {missing[0]!r} (state_features); "
+                                 f"recollect it with this code's `haf-drake collect`")
+        key = lambda r: {**key0(r), "state features": [r.info["features"][k]["names"]  # noqa: E731
+                                                          for k in self.state_keys]}
         ref = key(first)
         for root in self._roots[1:]:
             for field, value in key(root).items():
@@ -157,8 +171,9 @@ class DemoDataset(Dataset):
 
     def _load_episode(self, root_index: int, row: dict) -> dict:
         root = self._roots[root_index]
-        t = root.table(row, [STATE_KEY, ACTION_KEY, "task_index", "frame_index"])
-        return {"root": root_index, "row": row, "state": _vector(t, STATE_KEY),
+        t = root.table(row, [*self.state_keys, ACTION_KEY, "task_index", "frame_index"])
+        state = np.concatenate([_vector(t, k) for k in self.state_keys], axis=1)
+        return {"root": root_index, "row": row, "state": state,
                 "action": _vector(t, ACTION_KEY), "task_index": t.column("task_index").to_numpy()}
 
     # -- properties
@@ -169,7 +184,13 @@ class DemoDataset(Dataset):
 
     @property
     def state_dim(self) -> int:
-        return len(self._roots[0].state_names)
+        return sum(self.state_features.values())
+
+    @property
+    def state_features(self) -> dict[str, int]:
+        """Each feature of the items' "state", in order, with its width."""
+        feats = self._roots[0].info["features"]
+        return {k: int(feats[k]["shape"][0]) for k in self.state_keys}
 
     @property
     def action_dim(self) -> int:
@@ -177,7 +198,8 @@ class DemoDataset(Dataset):
 
     @property
     def state_names(self) -> list[str]:
-        return list(self._roots[0].state_names)
+        feats = self._roots[0].info["features"]
+        return [n for k in self.state_keys for n in feats[k]["names"]]
 
     @property
     def action_names(self) -> list[str]:

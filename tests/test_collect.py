@@ -29,8 +29,14 @@ def test_collect_read_back_resume_and_refuse(tmp_path):
     assert item["instruction"] in ("put the toy in the storage box", "pick up the pink toy and drop it into the box on your right",
                                    "tidy the toy away into the storage box")
     ep = ds.episode_arrays(0)
-    poses = ep["observation.privileged.object_poses"]
-    assert poses.shape == (20, 7) and np.all(np.abs(poses[:, 2] - 0.5) < 0.02)  # the toy rests on the low table
+    poses = ep["observation.privileged.object_poses"]                # the pelvis, then the toy
+    assert poses.shape == (20, 14) and np.all(np.abs(poses[:, 2] - 1.02) < 0.05)  # the pelvis stands
+    assert np.all(np.abs(poses[:, 9] - 0.5) < 0.02)                   # the toy rests on the low table
+    # Oracle perception: the toy ahead, the storage box behind on the right, both below the pelvis.
+    oracle = ep["observation.privileged.oracle"]
+    assert oracle.shape == (20, 6)
+    assert np.all((oracle[:, 0] > 0.6) & (oracle[:, 0] < 0.9) & (np.abs(oracle[:, 1]) < 0.3) & (oracle[:, 2] < -0.3))
+    assert np.all((oracle[:, 4] < -1.0) & (oracle[:, 5] < -0.3))
 
     # Resume: the finished seed is not rolled out again; one more is added.
     second = collect("toy_storage", 2, out, keep_failed=True, duration=1.0, progress=False)
@@ -57,6 +63,19 @@ def test_collect_read_back_resume_and_refuse(tmp_path):
     assert json.loads((tmp_path / "train.json").read_text())["step"] == 3
     assert any(run.rglob("*.safetensors"))
     assert main(args[:-4] + ["--steps", "4", "--batch-size", "4"]) == 0    # resumes from step 3
+
+    # The oracle-perception variant reads the privileged target and goal as 6 more state entries.
+    oracle_run = tmp_path / "oracle"
+    assert main(["train", "--policy", "flow", "--oracle", "--data", str(out), "--out", str(oracle_run),
+                 "--steps", "2", "--batch-size", "4"]) == 0
+    from policies import checkpoint as ckpt
+
+    meta = ckpt.read_meta(oracle_run)
+    assert meta["state_dim"] == 44 and ckpt.state_features(meta) == {
+        "observation.state": 38, "observation.privileged.oracle": 6}
+    with pytest.raises(ValueError, match="--oracle must match"):      # a vision base cannot start it
+        main(["train", "--policy", "flow", "--oracle", "--init", str(run), "--data", str(out),
+              "--out", str(tmp_path / "mixed"), "--steps", "1", "--batch-size", "4"])
 
 
 def test_failed_episodes_are_dropped_by_default(tmp_path):

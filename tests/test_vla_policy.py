@@ -87,6 +87,38 @@ def test_tiny_checkpoint_drives_the_task_loop(tmp_path):
         run_task_episode("toy_storage", 0, make_policy(f"haf:{tmp_path / 'run'}", 0), duration=0.1)
 
 
+def test_oracle_checkpoint_reads_the_privileged_target(tmp_path):
+    """An oracle-perception checkpoint gets the proprioception plus the target's and goal's
+    positions in the heading frame; the rollout says it was an oracle."""
+    from haf_drake.oracle import ORACLE_KEY
+    from haf_drake.rollout import run_task_episode
+    from policies import checkpoint as ckpt
+    from policies.factory import build_policy
+    from policies.layout import ActionLayout
+    from policies.normalize import compute_stats
+    from policies.synthetic import SyntheticChunkDataset
+    from haf_drake.robots import load_robot_spec
+
+    layout = ActionLayout(load_robot_spec("talos").group_slices())
+    model = build_policy("flow", layout, 44, "tiny", horizon=100)
+    model.state_features = {"observation.state": 38, ORACLE_KEY: 6}
+    stats = compute_stats(SyntheticChunkDataset(layout, 44, horizon=100, size=8))
+    ckpt.save_checkpoint(tmp_path / "run" / "checkpoints" / "step_00000001", model, stats, "talos", step=1)
+    policy = make_policy(f"flow:{tmp_path / 'run'}", 0)
+    seen = []
+    predict = policy.predict
+
+    def spy(obs):
+        seen.append(policy.model_state(obs))
+        return predict(obs)
+
+    policy.predict = spy
+    run_task_episode("toy_storage", 0, policy, duration=0.2)
+    assert len(seen) == 1 and seen[0].shape == (44,)
+    assert 0.6 < seen[0][38] < 0.9 and seen[0][42] < -1.0      # toy ahead, storage box on the right
+    assert policy.episode_stats()["oracle_perception"] is True
+
+
 def test_command_jerk_of_known_streams():
     from haf_drake.vla_policy import command_jerk
 
