@@ -363,8 +363,9 @@ def cmd_train(args) -> int:
         if not args.renormalize:      # fine-tuning keeps the units the base model was trained in
             normalizer = base_ckpt.normalizer
     else:
+        sizes = {} if args.image_size is None else {"image_size": args.image_size}
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
-                             language=args.language)
+                             language=args.language, **sizes)
     model.state_features = ds.state_features
     probe = None
     if val_ds is not None:
@@ -463,6 +464,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-augment", action="store_true",
                    help="train without image augmentation (random shift, brightness, contrast)")
     p.add_argument("--config", default="tiny", help="model preset: tiny | small | base | default; default: tiny")
+    p.add_argument("--image-size", type=int, metavar="PX",
+                   help="square model input the head image is resized to (a multiple of 2**downsamples); "
+                        "default: the preset's")
     p.add_argument("--steps", type=int, default=1000, help="optimizer steps; default: 1000")
     p.add_argument("--batch-size", type=int, default=32, help="default: 32")
     p.add_argument("--lr", type=float, default=3e-4, help="peak learning rate; default: 3e-4")
