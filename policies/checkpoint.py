@@ -234,3 +234,14 @@ def load_train_state(path: str | Path) -> dict[str, Any]:
     meta = read_meta(path)
     verify_files(path, meta, (TRAIN_STATE,))
     return torch.load(path / TRAIN_STATE, map_location="cpu", weights_only=True)
+
+
+def export_half(src: str | Path, dst: str | Path) -> Path:
+    """Write checkpoint ``src`` (or a run's best/latest) as a self-contained fp16 checkpoint at
+    ``dst``: weights in float16 (floating tensors only), normalizer and config, no optimizer
+    state. It loads like any checkpoint (into float32 parameters)."""
+    c = load(src)
+    half = {k: v.half() if v.is_floating_point() else v for k, v in c.model.state_dict().items()}
+    extra = {**c.meta.get("extra", {}), "exported_from": str(c.path), "weights_dtype": "float16"}
+    return save_checkpoint(dst, c.model, c.normalizer, c.meta["robot"], step=int(c.meta.get("step", 0)),
+                           state_dict=half, extra=extra)

@@ -117,3 +117,21 @@ def test_loaded_policy_raw_units(layout, saved):
                               obs["instruction"][0])
     assert chunk.shape == (16, layout.dim) and np.isfinite(chunk).all()
     assert pol.last_latency_s > 0
+
+
+def test_fp16_export_loads_and_predicts_alike(layout, saved, tmp_path):
+    model, path = saved
+    model.state_features = {"observation.state": STATE_DIM}
+    out = ckpt.export_half(path.parent.parent, tmp_path / "export")
+    meta = ckpt.read_meta(out)
+    assert meta["extra"]["weights_dtype"] == "float16" and not (out / ckpt.TRAIN_STATE).exists()
+    from safetensors.torch import load_file
+
+    assert {t.dtype for t in load_file(str(out / ckpt.WEIGHTS)).values()} <= {torch.float16, torch.int64}
+    half = ckpt.load(out).model
+    assert all(p.dtype == torch.float32 for p in half.parameters())
+    obs = make_obs()
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    a = model.eval().sample_actions(obs, generator=g())
+    b = half.sample_actions(obs, generator=g())
+    assert torch.allclose(a, b, atol=2e-2) and not torch.equal(a, b)
