@@ -80,9 +80,10 @@ class CommandSanitizer:
         self._warned: set[tuple[str, str]] = set()
 
     def __call__(self, cmd: np.ndarray) -> np.ndarray:
-        cmd = np.asarray(cmd, dtype=float).reshape(-1)
-        if cmd.shape[0] != self.layout.dim:
-            raise ValueError(f"command has {cmd.shape[0]} channels, the layout has {self.layout.dim}")
+        cmd = np.asarray(cmd, dtype=float)
+        if cmd.shape != (self.layout.dim,):         # a (1, D) row or a (5, 5) block is refused, not flattened
+            raise ValueError(f"command has shape {cmd.shape}, expected a flat vector of the layout's "
+                             f"{self.layout.dim} channels")
         out = cmd.copy()
         bad = ~np.isfinite(out)
         if bad.any():

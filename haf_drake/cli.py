@@ -5,48 +5,56 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import sys
+import traceback
 from pathlib import Path
 
 from controllers.qp_solvers import QP_SOLVERS
 
+from . import argtypes as t
 from .executor import add_executor_args
 from .report import print_rows, print_table, write_json
+from .robots import DEFAULT_ROBOT, ROBOTS
 
 DEMO_RECORD = "out/demo.html"
+USER_ERRORS = (ValueError, OSError, RuntimeError)   # a SpecError, CheckpointError, DatasetError, missing file ...
+
+
+def _robot(p: argparse.ArgumentParser, default: str | None = DEFAULT_ROBOT, shown: str = DEFAULT_ROBOT) -> None:
+    p.add_argument("--robot", default=default, choices=sorted(ROBOTS), metavar="NAME",
+                   help=f"robot spec name (models/<robot>.yaml: {', '.join(sorted(ROBOTS))}); default: {shown}")
+
+
+def _outputs(p: argparse.ArgumentParser, json_help: str | None = "write machine-readable results to PATH") -> None:
+    """--json (when `json_help`) and --force."""
+    if json_help:
+        p.add_argument("--json", metavar="PATH", type=t.output_file, help=json_help)
+    p.add_argument("--force", action="store_true",
+                   help="write even where an output holds another kind of result (a --json of another "
+                        "subcommand, an --out folder that is a dataset, training run or steer run)")
 
 
 def _common(p: argparse.ArgumentParser, *, scenario: bool = False) -> None:
-    p.add_argument("--robot", default="talos", help="robot spec name (models/<robot>.yaml); default: talos")
-    p.add_argument("--seed", type=int, default=0, help="seed of the start-posture jitter and of random commands; default: 0")
-    p.add_argument("--json", metavar="PATH", help="write machine-readable results to PATH")
     if scenario:
-        p.add_argument("--scenario", default="stand",
+        _robot(p, default=None, shown=f"the scenario's (its robot: field; {DEFAULT_ROBOT} for --task)")
+    else:
+        _robot(p)
+    p.add_argument("--seed", type=t.seed, default=0,
+                   help="seed of the start-posture jitter and of random commands; default: 0")
+    _outputs(p)
+    if scenario:
+        p.add_argument("--scenario", type=t.scenario, default="stand",
                        help="scenario name (models/scenarios/NAME.yaml) or a YAML path; default: stand")
-        p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
-        p.add_argument("--meshcat", action="store_true", help="show the simulation live in Meshcat (localhost), in real time")
-        p.add_argument("--record", metavar="HTML", help="save a standalone Meshcat replay to HTML")
+        p.add_argument("--duration", type=t.positive, help="simulated seconds (default: the scenario's)")
+        p.add_argument("--meshcat", action="store_true",
+                       help="show the simulation live in Meshcat (localhost), in real time")
+        p.add_argument("--record", metavar="HTML", type=t.output_file, help="save a standalone Meshcat replay to HTML")
 
 
 def _qp_solver_arg(p: argparse.ArgumentParser, default: str | None) -> None:
     shown = default or "the scenario's (osqp unless its controller: section says)"
     p.add_argument("--qp-solver", choices=list(QP_SOLVERS), default=default, metavar="NAME",
                    help=f"solver of the whole-body QP ({', '.join(QP_SOLVERS)}); default: {shown}")
-
-
-def parse_seeds(text: str) -> list[int]:
-    """'0-9' or '0,3,5' -> a list of seeds."""
-    seeds = []
-    for part in text.split(","):
-        if "-" in part:
-            a, b = part.split("-", 1)
-            seeds += list(range(int(a), int(b) + 1))
-        elif part.strip():
-            seeds.append(int(part))
-    if not seeds:
-        raise ValueError(f"--seeds {text!r}: expected e.g. 0-9 or 0,3,5")
-    return seeds
 
 
 SEED_COLUMNS = ["seed", "fell", "fall_time_s", "distance_m", "steps", "velocity_tracking_rms", "yaw_tracking_rms",
@@ -56,18 +64,21 @@ SEED_COLUMNS = ["seed", "fell", "fall_time_s", "distance_m", "steps", "velocity_
 TASK_COLUMNS = ["seed", "score", "milestones", "fell", "duration_s", "wall_time_s", "qp_failures"]
 
 
+def _write(args, data: dict) -> None:
+    """The result to --json, stamped with the subcommand that made it."""
+    write_json(args.json, data, kind=args.command)
+
+
 def cmd_sim_task(args) -> int:
     from .episodes import RolloutConfig, make_policy, rollout_worker
-    from .vla_policy import parse_latency
 
-    seeds = parse_seeds(args.seeds) if args.seeds else [args.seed]
-    latency = parse_latency(args.latency)
-    make_policy(args.policy, 0, latency=latency, steer=args.steer)      # bad input fails before any simulation
+    seeds = args.seeds or [args.seed]
+    make_policy(args.policy, 0, latency=args.latency, steer=args.steer)      # bad input fails before any simulation
     runs = []
     for seed in seeds:
-        cfg = RolloutConfig(args.task, seed, ood=args.ood, policy=args.policy, noise=args.noise, robot=args.robot,
-                            duration=args.duration, record_html=args.record, steer=args.steer, latency=latency,
-                            qp_solver=args.qp_solver or "osqp")
+        cfg = RolloutConfig(args.task, seed, ood=args.ood, policy=args.policy, noise=args.noise,
+                            robot=args.robot or DEFAULT_ROBOT, duration=args.duration, record_html=args.record,
+                            steer=args.steer, latency=args.latency, qp_solver=args.qp_solver or "osqp")
         runs.append(rollout_worker(cfg))
     if len(runs) == 1:
         r = dict(runs[0])
@@ -76,11 +87,15 @@ def cmd_sim_task(args) -> int:
         if events:
             print_rows([{"t": t, "event": what, "details": json.dumps(d, default=float)} for t, what, d in events],
                        ["t", "event", "details"], title="expert timeline")
-        write_json(args.json, runs[0])
+        _write(args, runs[0])
         return 0
     print_rows(runs, TASK_COLUMNS, title=f"sim --task {args.task}: {len(runs)} seeds")
-    write_json(args.json, {"task": args.task, "policy": args.policy, "runs": runs})
+    _write(args, {"task": args.task, "policy": args.policy, "runs": runs})
     return 0
+
+
+TASK_ONLY = {"--policy": ("policy", "scripted"), "--ood": ("ood", False), "--noise": ("noise", 0.0),
+             "--steer": ("steer", None), "--latency": ("latency", "none")}     # option: (attribute, default)
 
 
 def cmd_sim(args) -> int:
@@ -90,24 +105,27 @@ def cmd_sim(args) -> int:
 
     if args.task:
         return cmd_sim_task(args)
-
+    given = [opt for opt, (attr, default) in TASK_ONLY.items() if getattr(args, attr) != default]
+    if given:
+        raise ValueError(f"{', '.join(given)}: only with --task (a scenario is driven by its script)")
+    scenario = args.scenario
     if args.seeds:
         runs = []
-        for seed in tqdm(parse_seeds(args.seeds), desc=f"{args.scenario} seeds"):
-            r, _ = run_scenario(args.scenario, robot=args.robot, duration=args.duration, seed=seed,
+        for seed in tqdm(args.seeds, desc=f"{scenario.name} seeds"):
+            r, _ = run_scenario(scenario, robot=args.robot, duration=args.duration, seed=seed,
                                 qp_solver=args.qp_solver)
             runs.append(r)
         rows = [{**{k: r.get(k) for k in SEED_COLUMNS}, "qp_failures": r["qp"]["failures"],
                  "mpc_failures": r["mpc"]["failures"]} for r in runs]
-        print_rows(rows, SEED_COLUMNS, title=f"sim {args.scenario}: {len(runs)} seeds")
+        print_rows(rows, SEED_COLUMNS, title=f"sim {scenario.name}: {len(runs)} seeds")
         print(f"falls: {sum(r['fell'] for r in runs)} of {len(runs)}")
-        write_json(args.json, {"scenario": args.scenario, "robot": args.robot, "falls": sum(r["fell"] for r in runs),
-                               "runs": runs})
+        _write(args, {"scenario": scenario.name, "robot": scenario.robot, "falls": sum(r["fell"] for r in runs),
+                      "runs": runs})
         return 0
-    results, _ = run_scenario(args.scenario, robot=args.robot, duration=args.duration, seed=args.seed,
+    results, _ = run_scenario(scenario, robot=args.robot, duration=args.duration, seed=args.seed,
                               meshcat=args.meshcat, record=args.record, progress=True, qp_solver=args.qp_solver)
     print_table(results, title=f"sim {results['scenario']} ({results['robot']}, seed {args.seed})")
-    write_json(args.json, results)
+    _write(args, results)
     if args.meshcat:
         input("Simulation done; Meshcat stays up until you press Enter. ")
     return 0
@@ -116,32 +134,27 @@ def cmd_sim(args) -> int:
 def cmd_demo(args) -> int:
     from .sim import run_scenario
 
-    record = args.record or DEMO_RECORD
     print("demo: Talos balancing on the whole-body QP while head, waist, arms, grippers move and it squats")
-    results, _ = run_scenario("upper_body", robot=args.robot, seed=args.seed, record=record, progress=True)
+    results, _ = run_scenario("upper_body", robot=args.robot, seed=args.seed, record=args.record, progress=True)
     print_table({k: results[k] for k in ("fell", "sim_time_s", "rtf", "qp", "tracking_rms", "foot_slip_max_m")},
                 title="demo results")
-    write_json(args.json, results)
-    print(f"replay: open {Path(record).resolve()} in a browser")
+    _write(args, results)
+    print(f"replay: open {Path(args.record).resolve()} in a browser")
     return 0
 
 
 def cmd_pushes(args) -> int:
-    from .pushes import DIRECTIONS, largest_push
-
-    directions = args.directions.split(",")
-    for d in directions:
-        if d not in DIRECTIONS:
-            raise ValueError(f"unknown direction {d!r}; valid: {', '.join(DIRECTIONS)}")
     from tqdm import tqdm
 
+    from .pushes import largest_push
+
     rows = []
-    for d in tqdm(directions, desc="push directions"):
+    for d in tqdm(args.directions, desc="push directions"):
         rows.append(largest_push(args.robot, d, duration=args.push_duration, high=args.max_force,
                                  resolution=args.resolution))
     print_rows(rows, ["direction", "duration_s", "largest_survived_N", "first_fall_N"],
                title=f"largest pelvis push survived ({args.robot}, {args.push_duration} s)")
-    write_json(args.json, {"robot": args.robot, "results": rows})
+    _write(args, {"robot": args.robot, "results": rows})
     return 0
 
 
@@ -153,17 +166,17 @@ def cmd_bench(args) -> int:
         results = bench.bench_wbc(args.robot, ticks=args.ticks, solvers=args.qp_solver, rounds=args.rounds,
                                   tsid_python=args.tsid_python, tsid_script=args.tsid_script)
         print_wbc(results)
-        write_json(args.json, results)
+        _write(args, results)
         return 0
     elif args.what == "qp":
         results = bench.bench_qp(args.robot, duration=args.duration or 3.0)
         print_qp(results)
-        write_json(args.json, results)
+        _write(args, results)
         return 0
     elif args.what == "sim":
         results = bench.bench_sim(args.robot, duration=args.duration or 5.0, solvers=args.qp_solver)
         print_sim(results)
-        write_json(args.json, results)
+        _write(args, results)
         return 0
     elif args.what == "mpc":
         results = bench.bench_mpc(args.robot, duration=args.duration or 8.0)
@@ -181,17 +194,8 @@ def cmd_bench(args) -> int:
     else:  # argparse restricts choices; kept for clarity
         raise ValueError(f"unknown benchmark {args.what!r}")
     print_table(results, title=title)
-    write_json(args.json, results)
+    _write(args, results)
     return 0
-
-
-def _tasks_arg(text: str) -> list[str]:
-    from .tasks import load_task, task_names
-
-    names = task_names() if text == "all" else [t.strip() for t in text.split(",") if t.strip()]
-    for name in names:
-        load_task(name)          # unknown names list the valid ones
-    return names
 
 
 def cmd_collect(args) -> int:
@@ -204,21 +208,17 @@ def cmd_collect(args) -> int:
                       qp_solver=args.qp_solver, allow_eval_seeds=args.allow_eval_seeds,
                       takeover=args.takeover, switch_window=args.switch_window)
     print_table(summary, title=f"collect {args.task}")
-    write_json(args.json, summary)
+    _write(args, summary)
     return 0
 
 
 def cmd_eval(args) -> int:
     from .episodes import evaluate_to
     from .executor import resolve_backend
-    from .vla_policy import parse_latency
 
-    tasks = _tasks_arg(args.tasks)
-    seeds = parse_seeds(args.seeds) if "-" in args.seeds or "," in args.seeds else list(range(int(args.seeds)))
-    result = evaluate_to(args.json, args.policy, tasks, seeds, ood=args.ood, robot=args.robot,
+    result = evaluate_to(args.json, args.policy, args.tasks, args.seeds, ood=args.ood, robot=args.robot,
                          workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
-                         steer=args.steer, latency=parse_latency(args.latency), qp_solver=args.qp_solver,
-                         execute=args.execute,
+                         steer=args.steer, latency=args.latency, qp_solver=args.qp_solver, execute=args.execute,
                          on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
     rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or [])}
             for t, v in result["tasks"].items()]
@@ -227,8 +227,12 @@ def cmd_eval(args) -> int:
     print_rows(rows, ["task", "score", "success", "rollouts", "success_ci95", "falls", "errors", "milestone_rates",
                       "duration_s", "closest_grasp_m", "jerk_rms"],
                title=f"eval {args.policy}{steered}{' (ood)' if args.ood else ''}: normalized milestone score, "
-                     f"{len(seeds)} seeds")
-    return 0
+                     f"{len(args.seeds)} seeds")
+    errors = [r["error"] for r in result["rollouts"] if "error" in r]
+    if errors:
+        print(f"haf-drake: {len(errors)} of {len(result['rollouts'])} rollouts failed, the first: {errors[0]}",
+              file=sys.stderr)
+    return 1 if errors and len(errors) == len(result["rollouts"]) else 0
 
 
 def cmd_steer(args) -> int:
@@ -241,7 +245,7 @@ def cmd_steer(args) -> int:
                     utd=args.utd, seed=args.seed, duration=args.duration, restart=args.restart,
                     refine_iters=args.refine_iters)
     print_table(summary, title=f"steer {args.method} on {args.task}{' (ood)' if args.ood else ''}")
-    write_json(args.json, summary)
+    _write(args, summary)
     return 0
 
 
@@ -250,11 +254,11 @@ def cmd_figure7(args) -> int:
     from .executor import resolve_backend
     from .figure7 import DEFAULT_TASKS, METHOD_TITLES, run_figure7
 
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    tasks = list(DEFAULT_TASKS) if args.tasks is None else _tasks_arg(args.tasks)
-    result = run_figure7(args.vla, tasks, args.out, methods=methods, seeds=parse_seeds(args.seeds),
+    tasks = list(DEFAULT_TASKS) if args.tasks is None else args.tasks
+    result = run_figure7(args.vla, tasks, args.out, methods=args.methods, seeds=args.seeds,
                          episodes=args.episodes, bc_steps=args.bc_steps, utd=args.utd, duration=args.duration,
-                         data_root=args.data_root, workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
+                         data_root=args.data_root, workers=args.workers, backend=resolve_backend(args),
+                         ray_address=args.ray_address,
                          report_only=args.report, dart=args.dart, bc_holdout=args.bc_holdout)
     if result["missing"]:
         print(f"not finished (rerun without --report to run them): {', '.join(result['missing'])}")
@@ -267,27 +271,17 @@ def cmd_figure7(args) -> int:
 
 
 def _sac_args(p) -> None:
-    p.add_argument("--bc-steps", type=int, default=2000, help="behaviour-cloning steps (eq. 7); default: 2000")
-    p.add_argument("--bc-holdout", type=int, default=0, metavar="N",
+    p.add_argument("--bc-steps", type=t.natural, default=2000, help="behaviour-cloning steps (eq. 7); default: 2000")
+    p.add_argument("--bc-holdout", type=t.natural, default=0, metavar="N",
                    help="hold N demonstrations out of the offline buffer and keep the BC actor that fits them "
                         "best (early stopping, checked every 50 steps); default: 0 (all --bc-steps, the paper)")
-    p.add_argument("--utd", type=int, default=20, help="SAC updates per new transition; default: 20")
-
-
-def _window(text: str) -> tuple[float, float]:
-    """`A-B` seconds with 0 <= A <= B (an argparse type)."""
-    try:
-        a, b = (float(v) for v in text.split("-"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected A-B in seconds, e.g. 4-16") from None
-    if not (math.isfinite(a) and math.isfinite(b) and 0.0 <= a <= b):
-        raise argparse.ArgumentTypeError(f"{text!r}: needs 0 <= A <= B")
-    return a, b
+    p.add_argument("--utd", type=t.count, default=20, help="SAC updates per new transition; default: 20")
 
 
 def _vla_args(p) -> None:
-    p.add_argument("--steer", metavar="STEER_RUN", help="haf:RUN / flow:RUN: steer the VLA with this `haf-drake steer` run")
-    p.add_argument("--latency", default="none",
+    p.add_argument("--steer", metavar="STEER_RUN",
+                   help="haf:RUN / flow:RUN: steer the VLA with this `haf-drake steer` run")
+    p.add_argument("--latency", default="none", type=t.latency,
                    help="VLA policies: a new chunk takes effect after none | measured (its inference time) | "
                         "SECONDS; default: none")
 
@@ -304,6 +298,8 @@ def cmd_dataset(args) -> int:
     for root in args.roots:
         summary = validate_dataset(root)
         ds = DemoDataset(root, horizon=args.horizon)
+        if len(ds) == 0:
+            raise ValueError(f"{root}: a dataset without frames")
         item = ds[len(ds) // 2]
         stats = ds.stats
         rows.append({**summary, "root": root, "samples": len(ds),
@@ -315,7 +311,7 @@ def cmd_dataset(args) -> int:
                      "success": int(sum(bool(e.get("success")) for e in ds.episodes))})
     print_rows(rows, ["root", "haf_task", "episodes", "frames", "fps", "mean_episode_s", "image", "state",
                       "actions", "codec", "success"], title="datasets (validated, read back)")
-    write_json(args.json, {"datasets": rows})
+    _write(args, {"datasets": rows})
     return 0
 
 
@@ -340,6 +336,8 @@ def cmd_train(args) -> int:
     layout = ActionLayout(spec.group_slices())
     from .oracle import ORACLE_KEY
 
+    if args.init:
+        ckpt.read_meta(args.init)            # a missing or corrupt --init: refused before the datasets load
     ds = DemoDataset(args.data, horizon=args.horizon, cache_bytes=int(args.cache_gb * 2**30),
                      state_features=("observation.state", ORACLE_KEY) if args.oracle else ("observation.state",))
     if ds.action_dim != len(spec.channels):
@@ -388,24 +386,40 @@ def cmd_train(args) -> int:
     print_table({"policy": args.policy, "episodes": len(ds.episodes), "held_out_episodes": len(held),
                  "samples": len(ds), **{k: v for k, v in summary.items() if k != "val_episodes"}},
                 title=f"train {args.policy} -> {args.out}")
-    write_json(args.json, summary)
+    _write(args, summary)
     return 0
+
+
+def _figure7_methods():
+    from .figure7 import METHODS
+
+    return METHODS
+
+
+def _push_directions():
+    from .pushes import DIRECTIONS
+
+    return DIRECTIONS
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="haf-drake", description=__doc__)
-    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="log debug messages; show the traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("sim", help="simulate a scenario with the whole-body controller in the loop",
                        description="Simulate a scripted scenario (models/scenarios) in Drake with the "
                                    "Pinocchio whole-body QP (OSQP by default) in the loop.")
     _common(p, scenario=True)
-    p.add_argument("--seeds", help="run several seeds (e.g. 0-9 or 0,3,5) and print one row per seed")
-    p.add_argument("--task", help="run a household task instead of a scenario (models/tasks/TASK.yaml)")
+    p.add_argument("--seeds", type=t.seed_list,
+                   help="run several seeds (e.g. 0-9 or 0,3,5) and print one row per seed")
+    p.add_argument("--task", type=t.task,
+                   help="run a household task instead of a scenario (models/tasks/TASK.yaml)")
     p.add_argument("--policy", default="scripted", help="--task: who drives the robot; default: scripted (the expert)")
     p.add_argument("--ood", action="store_true", help="--task: the out-of-distribution variant")
-    p.add_argument("--noise", type=float, default=0.0, help="--task: DART noise of the scripted expert; default: 0")
+    p.add_argument("--noise", type=t.non_negative, default=0.0,
+                   help="--task: DART noise of the scripted expert; default: 0")
     _qp_solver_arg(p, None)
     _vla_args(p)
     p.set_defaults(func=cmd_sim)
@@ -415,24 +429,27 @@ def build_parser() -> argparse.ArgumentParser:
                                    "episodes (head video, observation.state, action, instruction, score, "
                                    "milestones, privileged object poses) as a LeRobot v3 dataset. Resumable: "
                                    "rerun the same command to finish an interrupted collection.")
-    p.add_argument("--task", required=True, help="task name (models/tasks)")
-    p.add_argument("--episodes", type=int, required=True, help="number of episodes to keep")
-    p.add_argument("--out", required=True, help="dataset folder (created, or resumed if it holds this task)")
-    p.add_argument("--noise", type=float, default=0.0, help="DART noise scale (rad, m/s) on the executed command")
+    p.add_argument("--task", type=t.task, required=True, help="task name (models/tasks)")
+    p.add_argument("--episodes", type=t.count, required=True, help="number of episodes to keep")
+    p.add_argument("--out", type=t.output_folder, required=True,
+                   help="dataset folder (created, or resumed if it holds this task)")
+    p.add_argument("--noise", type=t.non_negative, default=0.0,
+                   help="DART noise scale (rad, m/s) on the executed command")
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes that did not reach all milestones")
-    p.add_argument("--first-seed", type=int, default=0,
+    p.add_argument("--first-seed", type=t.seed, default=0,
                    help="first seed to try (the evaluation seeds 100-199 are skipped); default: 0")
     p.add_argument("--allow-eval-seeds", action="store_true",
                    help="also collect on the evaluation seeds 100-199 (never for data a policy is evaluated against)")
-    p.add_argument("--duration", type=float, help="cut episodes at this many simulated seconds (default: the task's)")
+    p.add_argument("--duration", type=t.positive,
+                   help="cut episodes at this many simulated seconds (default: the task's)")
     p.add_argument("--takeover", metavar="POLICY",
                    help="expert takeover (DAgger): POLICY (e.g. flow:RUN) drives until a seeded switch time in "
                         "--switch-window, then the expert takes over from the milestones reached; only the "
                         "expert's segment of successful episodes is kept")
-    p.add_argument("--switch-window", type=_window, metavar="A-B",
+    p.add_argument("--switch-window", type=t.window, metavar="A-B",
                    help="--takeover: switch times drawn uniformly in A-B simulated seconds; default: 4-16")
-    p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
-    p.add_argument("--json", metavar="PATH", help="write the collection summary to PATH")
+    _robot(p)
+    _outputs(p, "write the collection summary to PATH")
     _qp_solver_arg(p, "osqp")
     add_executor_args(p)
     p.set_defaults(func=cmd_collect)
@@ -444,14 +461,14 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(--init), with their new parameters set to reproduce it.")
     p.add_argument("--policy", required=True, choices=TRAIN_KINDS, help="model kind")
     p.add_argument("--data", nargs="+", required=True, help="LeRobot v3 dataset folders (from `collect`)")
-    p.add_argument("--out", required=True, help="run folder (resumed if it holds checkpoints)")
+    p.add_argument("--out", type=t.output_folder, required=True, help="run folder (resumed if it holds checkpoints)")
     p.add_argument("--init", help="a flow run or checkpoint to start from (HAF variants: their new parameters "
                                    "reproduce it); its normalization statistics are kept unless --renormalize")
     p.add_argument("--renormalize", action="store_true",
                    help="--init: recompute normalization statistics on the new training episodes")
-    p.add_argument("--val-episodes", type=int,
+    p.add_argument("--val-episodes", type=t.natural,
                    help="whole episodes held out for validation; default: 10%% of the episodes (at least 1)")
-    p.add_argument("--patience", type=int,
+    p.add_argument("--patience", type=t.count,
                    help="stop after this many validations without a better open-loop score on the held-out "
                         "episodes (hand error + 1 s of base velocity error, m); default: run all --steps")
     p.add_argument("--haf-stage-loss", choices=["all", "sampled"], default="sampled",
@@ -463,45 +480,48 @@ def build_parser() -> argparse.ArgumentParser:
                         "heading frame (privileged simulator poses), appended to the state")
     p.add_argument("--no-augment", action="store_true",
                    help="train without image augmentation (random shift, brightness, contrast)")
-    p.add_argument("--config", default="tiny", help="model preset: tiny | small | base | default; default: tiny")
-    p.add_argument("--image-size", type=int, metavar="PX",
+    p.add_argument("--config", default="tiny", choices=["tiny", "small", "base", "default"],
+                   help="model preset (base: flow and HAF only); default: tiny")
+    p.add_argument("--image-size", type=t.count, metavar="PX",
                    help="square model input the head image is resized to (a multiple of 2**downsamples); "
                         "default: the preset's")
-    p.add_argument("--steps", type=int, default=1000, help="optimizer steps; default: 1000")
-    p.add_argument("--batch-size", type=int, default=32, help="default: 32")
-    p.add_argument("--lr", type=float, default=3e-4, help="peak learning rate; default: 3e-4")
-    p.add_argument("--horizon", type=int, default=100, help="action chunk H; default: 100 (the paper)")
-    p.add_argument("--seed", type=int, default=0, help="default: 0")
+    p.add_argument("--steps", type=t.count, default=1000, help="optimizer steps; default: 1000")
+    p.add_argument("--batch-size", type=t.count, default=32, help="default: 32")
+    p.add_argument("--lr", type=t.positive, default=3e-4, help="peak learning rate; default: 3e-4")
+    p.add_argument("--horizon", type=t.count, default=100, help="action chunk H; default: 100 (the paper)")
+    p.add_argument("--seed", type=t.seed, default=0, help="default: 0")
     p.add_argument("--restart", action="store_true", help="ignore checkpoints already in --out")
     p.add_argument("--language", default="auto", choices=["auto", "minilm", "learned"],
                    help="instruction encoder: the frozen all-MiniLM-L6-v2 (minilm), learned embeddings, or "
                         "minilm when installed (auto); default: auto")
-    p.add_argument("--threads", type=int, help="torch CPU threads (1 leaves a core to a simulation); default: torch's")
-    p.add_argument("--cache-gb", type=float, default=4.0,
+    p.add_argument("--threads", type=t.count,
+                   help="torch CPU threads (1 leaves a core to a simulation); default: torch's")
+    p.add_argument("--cache-gb", type=t.non_negative, default=4.0,
                    help="decoded-video cache; the whole dataset should fit (about 1.3 GiB per 50 episodes); default: 4")
-    p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
-    p.add_argument("--json", metavar="PATH", help="write the training summary to PATH")
+    _robot(p)
+    _outputs(p, "write the training summary to PATH")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("dataset", help="validate LeRobot v3 datasets and read them back",
                        description="Check every referenced file and count, decode through the torch reader, "
                                    "print shapes, fps and statistics.")
     p.add_argument("roots", nargs="+", help="dataset folders")
-    p.add_argument("--horizon", type=int, default=100, help="action chunk length H; default: 100")
-    p.add_argument("--json", metavar="PATH", help="write the summaries to PATH")
+    p.add_argument("--horizon", type=t.count, default=100, help="action chunk length H; default: 100")
+    _outputs(p, "write the summaries to PATH")
     p.set_defaults(func=cmd_dataset)
 
     p = sub.add_parser("eval", help="normalized milestone scores of a policy over tasks and seeds",
                        description="Roll out a policy on each task and seed and print the per-task normalized "
                                    "milestone score (achieved / 3 x 100), as the paper's Table 1.")
     p.add_argument("--policy", default="scripted", help="policy; default: scripted")
-    p.add_argument("--tasks", default="all", help="comma separated task names, or all; default: all")
-    p.add_argument("--seeds", default="10", help="a count N (seeds 0..N-1) or a list/range (0-19, 3,5); default: 10")
+    p.add_argument("--tasks", type=t.tasks, default="all", help="comma separated task names, or all; default: all")
+    p.add_argument("--seeds", type=t.seed_count_or_list, default="10",
+                   help="a count N (seeds 0..N-1) or a list/range (0-19, 3,5); default: 10")
     p.add_argument("--ood", action="store_true", help="the out-of-distribution variants")
-    p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
-    p.add_argument("--json", metavar="PATH", help="write per-rollout and per-task results to PATH")
+    _robot(p)
+    _outputs(p, "write per-rollout and per-task results to PATH")
     _qp_solver_arg(p, "osqp")
-    p.add_argument("--execute", type=int, default=40,
+    p.add_argument("--execute", type=t.count, default=40,
                    help="VLA policies: commands executed per chunk of H before replanning; default: 40 (the paper)")
     _vla_args(p)
     add_executor_args(p)
@@ -515,24 +535,25 @@ def build_parser() -> argparse.ArgumentParser:
                                    "same command to resume. The VLA stays frozen.")
     p.add_argument("--vla", required=True, help="the frozen VLA: a `haf-drake train` run or checkpoint (flow or haf)")
     p.add_argument("--method", required=True, choices=["haf-steer", "dsrl", "noise-bc"], help="steering method")
-    p.add_argument("--task", required=True, help="task name (models/tasks)")
+    p.add_argument("--task", type=t.task, required=True, help="task name (models/tasks)")
     p.add_argument("--ood", action="store_true", help="steer on the out-of-distribution variant")
-    p.add_argument("--episodes", type=int, default=20, help="online episodes (noise-bc: none); default: 20")
-    p.add_argument("--out", required=True, help="steer run folder (resumed if it holds a run)")
+    p.add_argument("--episodes", type=t.natural, default=20, help="online episodes (noise-bc: none); default: 20")
+    p.add_argument("--out", type=t.output_folder, required=True, help="steer run folder (resumed if it holds a run)")
     p.add_argument("--data", nargs="+", metavar="DIR", help="demonstrations of the task (one or more datasets); "
                                                            "default: data/TASK")
     _sac_args(p)
-    p.add_argument("--k", type=int, default=8, help="kept DCT coefficients; default: 8 (the paper)")
+    p.add_argument("--k", type=t.count, default=8,
+                   help="kept DCT coefficients, 1 <= K <= the VLA's horizon H; default: 8 (the paper)")
     p.add_argument("--fill", default="zero", choices=["zero", "noise"],
                    help="dropped DCT coefficients on decoding: zeros (the paper) or fresh noise; default: zero")
-    p.add_argument("--refine-iters", type=int, default=0,
+    p.add_argument("--refine-iters", type=t.natural, default=0,
                    help="fixed-point iterations per backward Euler step of the flow reversal (0: the paper's "
                         "plain backward integration); default: 0")
-    p.add_argument("--seed", type=int, default=0, help="default: 0")
-    p.add_argument("--duration", type=float, help="episode time limit (s); default: the task's")
+    p.add_argument("--seed", type=t.seed, default=0, help="default: 0")
+    p.add_argument("--duration", type=t.positive, help="episode time limit (s); default: the task's")
     p.add_argument("--restart", action="store_true", help="start over, ignoring a run already in --out")
-    p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
-    p.add_argument("--json", metavar="PATH", help="write the run summary to PATH")
+    _robot(p)
+    _outputs(p, "write the run summary to PATH")
     p.set_defaults(func=cmd_steer)
 
     p = sub.add_parser("figure7", help="the paper's Figure 7: base / DSRL / Noise BC / HAF-Steer, ID and OOD",
@@ -541,37 +562,43 @@ def build_parser() -> argparse.ArgumentParser:
                                    "evaluation on held-out seeds. Resumable: rerun the same command. Writes "
                                    "OUT/figure7.json, OUT/figure7.md and OUT/figure7.png.")
     p.add_argument("--vla", nargs="+", required=True, help="frozen VLAs as flow:RUN and/or haf:RUN")
-    p.add_argument("--tasks", help="comma separated task names; default: the paper's two, Toy Storage then "
-                                   "Basket Transfer")
-    p.add_argument("--methods", default="base,dsrl,noise-bc,haf-steer",
+    p.add_argument("--tasks", type=t.tasks,
+                   help="comma separated task names; default: the paper's two, Toy Storage then Basket Transfer")
+    p.add_argument("--methods", type=t.names(_figure7_methods, "method"), default="base,dsrl,noise-bc,haf-steer",
                    help="comma separated, of base, dsrl, noise-bc, haf-steer; default: all four")
-    p.add_argument("--seeds", default="100-109", help="evaluation seeds; default: 100-109 (10 held-out rollouts)")
-    p.add_argument("--episodes", type=int, default=20, help="online episodes per DSRL / HAF-Steer cell; default: 20")
+    p.add_argument("--seeds", type=t.seed_list, default="100-109",
+                   help="evaluation seeds; default: 100-109 (10 held-out rollouts)")
+    p.add_argument("--episodes", type=t.natural, default=20,
+                   help="online episodes per DSRL / HAF-Steer cell; default: 20")
     _sac_args(p)
-    p.add_argument("--duration", type=float,
+    p.add_argument("--duration", type=t.positive,
                    help="time limit (s) of online episodes and evaluation rollouts; default: the task's")
     p.add_argument("--data-root", default="data", help="demonstrations of task T are in DATA_ROOT/T; default: data")
     p.add_argument("--dart", action="store_true",
                    help="the offline buffers also hold DATA_ROOT/T_dart (the DART demonstrations); use another --out")
-    p.add_argument("--out", default="results/figure7", help="grid folder; default: results/figure7")
+    p.add_argument("--out", type=t.output_folder, default="results/figure7",
+                   help="grid folder; default: results/figure7")
     p.add_argument("--report", action="store_true",
                    help="run nothing: write the table, JSON and bars from the finished cells")
+    _outputs(p, json_help=None)
     add_executor_args(p)
     p.set_defaults(func=cmd_figure7)
 
     p = sub.add_parser("demo", help="the upper-body demo, recorded to a Meshcat replay",
                        description="Run the upper_body scenario and write a standalone Meshcat replay.")
     _common(p)
-    p.add_argument("--record", metavar="HTML", help=f"replay path (default: {DEMO_RECORD})")
+    p.add_argument("--record", metavar="HTML", type=t.output_file, default=DEMO_RECORD,
+                   help=f"replay path; default: {DEMO_RECORD}")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("pushes", help="largest pelvis push survived per direction (bisection)",
                        description="Bisect the magnitude of a pelvis push the standing robot survives.")
     _common(p)
-    p.add_argument("--directions", default="front,back,left,right", help="comma separated; default: all four")
-    p.add_argument("--push-duration", type=float, default=0.2, help="seconds the push lasts; default: 0.2")
-    p.add_argument("--max-force", type=float, default=800.0, help="upper end of the search (N); default: 800")
-    p.add_argument("--resolution", type=float, default=10.0, help="bisection resolution (N); default: 10")
+    p.add_argument("--directions", type=t.names(_push_directions, "direction"), default="front,back,left,right",
+                   help="comma separated; default: all four")
+    p.add_argument("--push-duration", type=t.positive, default=0.2, help="seconds the push lasts; default: 0.2")
+    p.add_argument("--max-force", type=t.positive, default=800.0, help="upper end of the search (N); default: 800")
+    p.add_argument("--resolution", type=t.positive, default=10.0, help="bisection resolution (N); default: 10")
     p.set_defaults(func=cmd_pushes)
 
     p = sub.add_parser("bench", help="benchmarks of the hot paths, with same-run baselines",
@@ -586,34 +613,43 @@ def build_parser() -> argparse.ArgumentParser:
                                    "steer: SAC updates/s, flow inversion per chunk, actor time per decision, each next "
                                    "to a baseline.")
     p.add_argument("what", choices=["wbc", "qp", "sim", "mpc", "vla", "steer"], help="what to measure")
-    p.add_argument("--robot", default="talos", help="robot spec name; default: talos")
-    p.add_argument("--ticks", type=int, default=2000, help="wbc: number of QP ticks; default: 2000")
-    p.add_argument("--rounds", type=int, default=3, help="wbc: replays per solver, in turn; default: 3")
+    _robot(p)
+    p.add_argument("--ticks", type=t.count, default=2000, help="wbc: number of QP ticks; default: 2000")
+    p.add_argument("--rounds", type=t.count, default=3, help="wbc: replays per solver, in turn; default: 3")
     p.add_argument("--qp-solver", nargs="+", choices=list(QP_SOLVERS), metavar="NAME",
                    help=f"wbc/sim: solvers to measure ({', '.join(QP_SOLVERS)}); default: every installed one")
-    p.add_argument("--tsid-python", metavar="PATH",
+    p.add_argument("--tsid-python", metavar="PATH", type=t.existing_file,
                    help="wbc: the Python of a virtual environment with TSID (see ../shared/anchors/README.md); "
                         "runs the TSID anchor before and after and prints the ratio")
-    p.add_argument("--tsid-script", metavar="PATH",
+    p.add_argument("--tsid-script", metavar="PATH", type=t.existing_file,
                    help="wbc: the TSID anchor script; default: ../shared/anchors/tsid_talos_tick.py")
-    p.add_argument("--duration", type=float, help="sim/mpc/qp: simulated seconds; default: 5 (sim), 8 (mpc), 3 (qp)")
+    p.add_argument("--duration", type=t.positive,
+                   help="sim/mpc/qp: simulated seconds; default: 5 (sim), 8 (mpc), 3 (qp)")
     p.add_argument("--config", default="base", choices=["tiny", "small", "base"],
                    help="vla/steer: model preset; default: base (pi0.5-like proportions)")
-    p.add_argument("--repeats", type=int, default=10, help="vla/steer: timed repeats per variant; default: 10")
-    p.add_argument("--seed", type=int, default=0, help="vla/steer: seed; default: 0")
-    p.add_argument("--json", metavar="PATH", help="write machine-readable results to PATH")
+    p.add_argument("--repeats", type=t.count, default=10, help="vla/steer: timed repeats per variant; default: 10")
+    p.add_argument("--seed", type=t.seed, default=0, help="vla/steer: seed; default: 0")
+    _outputs(p, "write machine-readable results to PATH")
     p.set_defaults(func=cmd_bench)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run a subcommand; a user error prints `haf-drake: error: ...` and returns 2 (with its
+    traceback under -v), a bad option argparse's usage and message."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:            # argparse printed the usage and the error (or the help)
+        return stop.code if isinstance(stop.code, int) else 2
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
+        t.check_outputs(args)             # nothing runs before the outputs are known to be writable
         return args.func(args)
-    except (ValueError, FileNotFoundError, RuntimeError) as err:
+    except USER_ERRORS as err:
+        if args.verbose:
+            traceback.print_exc()
         print(f"haf-drake: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

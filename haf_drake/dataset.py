@@ -75,13 +75,17 @@ def write_parquet(path: Path, table: pa.Table) -> None:
     _commit(tmp, path)
 
 
-def read_json(path: Path) -> Any:
+def read_json(path: Path) -> dict:
+    """A JSON object from a dataset file (DatasetError naming the file otherwise)."""
     try:
-        return json.loads(Path(path).read_text())
+        data = json.loads(Path(path).read_text())
     except FileNotFoundError:
         raise DatasetError(f"missing dataset file {path}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise DatasetError(f"corrupt dataset file {path}: {e}") from None
+    if not isinstance(data, dict):
+        raise DatasetError(f"corrupt dataset file {path}: a JSON {type(data).__name__}, not an object")
+    return data
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -476,6 +480,16 @@ class LeRobotWriter:
 def validate_dataset(root: str | Path) -> dict:
     """Check that every referenced file exists and lengths agree; returns a summary."""
     root = Path(root)
+    if not (root / "meta" / "info.json").exists():
+        raise DatasetError(f"{root} is not a LeRobot dataset (no meta/info.json)")
+    try:
+        return _validate(root)
+    except (KeyError, TypeError, IndexError) as e:
+        raise DatasetError(f"malformed dataset {root}: meta/info.json or meta/episodes lacks or garbles "
+                           f"{e!r}") from None
+
+
+def _validate(root: Path) -> dict:
     info = read_json(root / "meta" / "info.json")
     read_json(root / "meta" / "stats.json")
     files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))

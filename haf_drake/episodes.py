@@ -63,6 +63,9 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
     if sep and kind in ("haf", "flow", "act") and run:
         if not Path(run).exists():
             raise FileNotFoundError(f"policy {name!r}: no run folder or checkpoint at {run}")
+        from .vla_policy import check_checkpoint
+
+        check_checkpoint(run, kind, execute)
         if steer is not None:
             from .steer_loop import load_steered_policy
 
@@ -287,7 +290,7 @@ def evaluate_to(json_path: str | Path | None, policy: str, tasks: list[str], see
                                    default=float) + "\n")
 
     result = evaluate(policy, tasks, seeds, on_result=keep, finished=finished, **kw)
-    write_json(json_path, result)
+    write_json(json_path, result, kind="eval")
     if partial is not None and partial.exists():
         partial.unlink()
     return result

@@ -34,6 +34,8 @@ import time
 import traceback
 from typing import Any, Callable, Sequence
 
+from .argtypes import count
+
 BACKENDS = ("serial", "process", "ray")
 
 # Thread pools that would oversubscribe the cores when several rollouts run side by side.
@@ -317,7 +319,7 @@ def add_executor_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     """Add --workers, --backend and --ray-address to `parser` (see `resolve_backend`)."""
     group = parser.add_argument_group("parallel rollouts")
     group.add_argument(
-        "--workers", type=int, default=1, help="parallel rollout workers (default: 1)"
+        "--workers", type=count, default=1, help="parallel rollout workers (default: 1)"
     )
     group.add_argument(
         "--backend",

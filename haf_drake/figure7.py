@@ -53,6 +53,8 @@ def slug(backbone: str, task: str, ood: bool, method: str) -> str:
 
 
 def grid(vlas: list[str], tasks: list[str], methods=METHODS, conditions=(False, True)) -> list[Cell]:
+    from policies.checkpoint import read_meta
+
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"unknown method {m!r}; valid: {', '.join(METHODS)}")
@@ -62,6 +64,7 @@ def grid(vlas: list[str], tasks: list[str], methods=METHODS, conditions=(False, 
             raise ValueError(f"--vla {v!r}: expected flow:RUN or haf:RUN")
         if not Path(run).exists():
             raise FileNotFoundError(f"--vla {v}: no run folder or checkpoint at {run}")
+        read_meta(run)                     # a corrupt checkpoint: refused before any cell runs
     return [Cell(v, t, ood, m) for v in vlas for t in tasks for ood in conditions for m in methods]
 
 

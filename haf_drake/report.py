@@ -21,14 +21,37 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
-def write_json(path: str | Path | None, data: dict) -> None:
+WRITTEN_BY = "written_by"      # the subcommand a result came from: "haf-drake eval"
+
+
+def write_json(path: str | Path | None, data: dict, kind: str | None = None) -> None:
+    """Write `data` atomically; `kind` (a subcommand) is stamped first as ``written_by``."""
     if not path:
         return
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    if kind is not None:
+        data = {WRITTEN_BY: f"haf-drake {kind}", **data}
     tmp = path.with_suffix(f"{path.suffix}.{os.getpid()}.tmp")     # processes sharing OUT never collide
     tmp.write_text(json.dumps(_clean(data), indent=2) + "\n")
     tmp.replace(path)
+
+
+def check_json_target(path: str | Path, kind: str, option: str = "JSON") -> None:
+    """Refuse to overwrite a file that is not a JSON object, or a result stamped by another
+    subcommand than `kind` (results from before the stamp are taken as any kind)."""
+    path = Path(path)
+    if not path.exists():
+        return
+    try:
+        data = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        data = None
+    was = data.get(WRITTEN_BY, f"haf-drake {kind}") if isinstance(data, dict) else None
+    if was != f"haf-drake {kind}":
+        held = f"a result of `{was}`" if isinstance(was, str) else "no haf-drake result"
+        raise ValueError(f"{option} {path} holds {held}, not one of `haf-drake {kind}`: use another path, "
+                         "or --force")
 
 
 def _fmt(value: Any) -> str:

@@ -7,6 +7,7 @@ from controllers.robot_spec import RobotSpec, load_spec_file
 from .paths import MODELS_DIR
 
 ROBOTS = {"talos": MODELS_DIR / "talos.yaml"}
+DEFAULT_ROBOT = "talos"
 
 
 def load_robot_spec(name: str) -> RobotSpec:

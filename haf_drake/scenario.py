@@ -17,6 +17,7 @@ sinusoids on top of the nominal command) and external pushes on a body.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from controllers.qp_solvers import QP_SOLVERS
 from controllers.robot_spec import SpecError
 
 from .paths import SCENARIOS_DIR
+from .robots import ROBOTS
 
 SEGMENT_KINDS = ("step", "ramp", "sine")
 
@@ -42,6 +44,14 @@ class Segment:
     amplitude: float = 0.0
     frequency: float = 0.0
 
+    def __post_init__(self):
+        if self.t < 0:
+            raise SpecError(f"t: {self.t:g} is before the start (needs t >= 0)")
+        if self.kind in ("ramp", "sine") and self.until is None:
+            raise SpecError(f"a {self.kind} needs 'until'")
+        if self.kind in ("ramp", "sine") and self.until <= self.t:
+            raise SpecError(f"until: {self.until:g} does not lie after the {self.kind}'s start t={self.t:g}")
+
 
 @dataclass(frozen=True)
 class Push:
@@ -49,6 +59,12 @@ class Push:
     duration: float
     force: tuple[float, float, float]
     body: str | None = None  # default: the robot's base body
+
+    def __post_init__(self):
+        if self.t < 0:
+            raise SpecError(f"t: {self.t:g} is before the start (needs t >= 0)")
+        if not self.duration > 0:
+            raise SpecError(f"duration: {self.duration:g} s needs to be > 0")
 
 
 @dataclass(frozen=True)
@@ -77,21 +93,41 @@ class Scenario:
     source: str = field(default="", compare=False)
 
 
-def _num(entry: dict, key: str, where: str, default=None) -> float:
+def _finite(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise SpecError(f"{where}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _num(entry: dict, key: str, where: str, default=None, *, low: float | None = None,
+         above: bool = False, high: float | None = None) -> float:
+    """entry[key] as a finite float, >= low (> low with `above`) and <= high where given."""
     if key not in entry:
         if default is None:
             raise SpecError(f"{where}: missing field '{key}'")
         return default
-    value = entry[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-        raise SpecError(f"{where}.{key}: expected a finite number, got {value!r}")
-    return float(value)
+    value = _finite(entry[key], f"{where}.{key}")
+    if low is not None and (value <= low if above else value < low):
+        raise SpecError(f"{where}.{key}: {value:g} needs to be {'>' if above else '>='} {low:g}")
+    if high is not None and value > high:
+        raise SpecError(f"{where}.{key}: {value:g} needs to be <= {high:g}")
+    return value
+
+
+@contextmanager
+def _at(where: str):
+    """Name `where` in the SpecError of a segment or push that refuses its fields."""
+    try:
+        yield
+    except SpecError as err:
+        raise SpecError(f"{where}: {err}") from None
 
 
 def parse_scenario(data: dict, source: str) -> Scenario:
     if not isinstance(data, dict):
         raise SpecError(f"{source}: a scenario file must hold a mapping")
-    known = {"name", "robot", "duration", "settle_s", "time_step", "commands", "pushes", "random", "description"}
+    known = {"name", "robot", "duration", "settle_s", "time_step", "commands", "pushes", "random", "controller",
+             "description"}
     unknown = set(data) - known
     if unknown:
         raise SpecError(f"{source}: unknown field(s) {sorted(unknown)}; valid fields: {sorted(known)}")
@@ -112,23 +148,24 @@ def parse_scenario(data: dict, source: str) -> Scenario:
         if not isinstance(channel, str) or "." not in channel:
             raise SpecError(f"{where}.channel: expected '<group>.<name>', got {channel!r}")
         until = None if "until" not in entry else _num(entry, "until", where)
-        if kind in ("ramp", "sine") and until is None:
-            raise SpecError(f"{where}: a {kind} needs 'until'")
-        segments.append(Segment(
-            channel=channel, kind=kind, t=_num(entry, "t", where), until=until,
-            value=_num(entry, "value", where, 0.0 if kind == "sine" else None),
-            amplitude=_num(entry, "amplitude", where, 0.0), frequency=_num(entry, "frequency", where, 0.0),
-        ))
+        fields = dict(channel=channel, kind=kind, t=_num(entry, "t", where), until=until,
+                      value=_num(entry, "value", where, 0.0 if kind == "sine" else None),
+                      amplitude=_num(entry, "amplitude", where, 0.0),
+                      frequency=_num(entry, "frequency", where, 0.0))
+        with _at(where):
+            segments.append(Segment(**fields))
     pushes = []
     for k, entry in enumerate(data.get("pushes", []) or []):
         where = f"{source}: pushes[{k}]"
         if not isinstance(entry, dict):
             raise SpecError(f"{where}: expected a mapping")
         force = entry.get("force")
-        if not (isinstance(force, list) and len(force) == 3 and all(isinstance(f, (int, float)) for f in force)):
+        if not (isinstance(force, list) and len(force) == 3):
             raise SpecError(f"{where}.force: expected [fx, fy, fz] in newtons, got {force!r}")
-        pushes.append(Push(t=_num(entry, "t", where), duration=_num(entry, "duration", where),
-                           force=tuple(float(f) for f in force), body=entry.get("body")))
+        fields = dict(t=_num(entry, "t", where), duration=_num(entry, "duration", where),
+                      force=tuple(_finite(f, f"{where}.force") for f in force), body=entry.get("body"))
+        with _at(where):
+            pushes.append(Push(**fields))
     random = None
     if data.get("random") is not None:
         r = data["random"]
@@ -139,14 +176,15 @@ def parse_scenario(data: dict, source: str) -> Scenario:
         if unknown:
             raise SpecError(f"{where}: unknown field(s) {sorted(unknown)}")
         hold = r.get("hold", [2.0, 5.0])
-        if not (isinstance(hold, list) and len(hold) == 2 and 0 < hold[0] <= hold[1]):
+        if not (isinstance(hold, list) and len(hold) == 2
+                and 0 < _finite(hold[0], f"{where}.hold") <= _finite(hold[1], f"{where}.hold")):
             raise SpecError(f"{where}.hold: expected [min_s, max_s] with 0 < min <= max, got {hold!r}")
         groups = r.get("groups", ["move", "head", "waist", "manip"])
         if not isinstance(groups, list) or not set(groups) <= {"move", "head", "waist", "manip"}:
             raise SpecError(f"{where}.groups: expected a list of move/head/waist/manip, got {groups!r}")
-        random = RandomCommands(start=_num(r, "start", where, 1.0), hold=(float(hold[0]), float(hold[1])),
-                                walk_probability=_num(r, "walk_probability", where, 0.7), groups=tuple(groups),
-                                range_scale=_num(r, "range_scale", where, 1.0))
+        random = RandomCommands(start=_num(r, "start", where, 1.0, low=0.0), hold=(float(hold[0]), float(hold[1])),
+                                walk_probability=_num(r, "walk_probability", where, 0.7, low=0.0, high=1.0),
+                                groups=tuple(groups), range_scale=_num(r, "range_scale", where, 1.0, low=0.0))
     qp_solver = "osqp"
     if data.get("controller") is not None:
         c = data["controller"]
@@ -159,11 +197,14 @@ def parse_scenario(data: dict, source: str) -> Scenario:
         qp_solver = str(c.get("qp_solver", "osqp"))
         if qp_solver not in QP_SOLVERS:
             raise SpecError(f"{where}.qp_solver: {qp_solver!r} is not one of {', '.join(QP_SOLVERS)}")
+    robot = data.get("robot", "talos")
+    if not isinstance(robot, str) or robot not in ROBOTS:
+        raise SpecError(f"{source}: robot: unknown robot {robot!r}; valid robots: {', '.join(sorted(ROBOTS))}")
     return Scenario(
-        random=random, qp_solver=qp_solver,
-        name=str(data["name"]), robot=str(data.get("robot", "talos")),
-        duration=_num(data, "duration", source, 5.0), settle_s=_num(data, "settle_s", source, 1.0),
-        time_step=_num(data, "time_step", source, 0.002),
+        random=random, qp_solver=qp_solver, name=str(data["name"]), robot=robot,
+        duration=_num(data, "duration", source, 5.0, low=0.0, above=True),
+        settle_s=_num(data, "settle_s", source, 1.0, low=0.0),
+        time_step=_num(data, "time_step", source, 0.002, low=0.0, above=True),
         segments=tuple(segments), pushes=tuple(pushes), description=str(data.get("description", "")),
         source=source,
     )

@@ -181,11 +181,17 @@ def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration
                  progress: bool = False, qp_solver: str | None = None) -> tuple[dict, SimBundle]:
     """Simulate a scripted scenario with the whole-body controller in the loop; returns (results, bundle).
 
-    `qp_solver` (default: the scenario's, itself osqp by default) picks the whole-body QP's solver."""
+    `qp_solver` (default: the scenario's, itself osqp by default) picks the whole-body QP's solver;
+    `robot`, when given, must be the scenario's (its `robot:` field is never overridden)."""
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
-    robot_name = robot or scenario.robot
+    if robot is not None and robot != scenario.robot:
+        raise ValueError(f"scenario {scenario.name!r} is written for robot {scenario.robot!r}, not {robot!r} "
+                         "(its robot: field)")
+    robot_name = scenario.robot
     duration = float(duration if duration is not None else scenario.duration)
+    if not duration > 0:
+        raise ValueError(f"duration {duration:g} s: needs to be > 0")
     session = MeshcatSession(live=meshcat, record=record) if (meshcat or record) else None
     scripts: dict = {}
 

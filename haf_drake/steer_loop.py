@@ -133,12 +133,14 @@ def _fill_comparison(fn, noise, chunks, codec, coded, steps: int) -> dict:
 
 def _load_vla(vla_run: str, robot: str, seed: int):
     """(LoadedPolicy, robot spec): the checkpoint, refused if made for another robot or layout."""
+    from policies.checkpoint import read_meta
     from policies.layout import ActionLayout
     from policies.runtime import LoadedPolicy
 
     from .observation import proprio_names
     from .robots import controller_model, load_robot_spec
 
+    read_meta(vla_run)                     # a missing or corrupt checkpoint: refused before the robot model loads
     spec = load_robot_spec(robot)
     lp = LoadedPolicy(vla_run, expect_layout=ActionLayout(spec.group_slices()), expect_robot=spec.name,
                       expect_state_dim=len(proprio_names(controller_model(spec))), seed=seed)
@@ -207,6 +209,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
     from policies.steer.steering import (build_offline_buffer, feature_dim, freeze, load_steer_run,
                                          save_steer_run, steer_meta, vla_fingerprint)
 
+    from .dataset import read_json
     from .episodes import success
     from .rollout import run_task_episode
     from .tasks import load_task
@@ -242,17 +245,17 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
         done_eps, bc_loss = state["episodes_done"], state["bc_loss"]
         round_trip, early_stopping = meta.get("round_trip"), meta.get("bc_early_stopping")
     else:
+        codec = _make_codec(method, lp.horizon, lp.layout.dim, k, fill)      # a K beyond H: refused now
         for root in roots:
             if not root.exists():
                 raise FileNotFoundError(f"no demonstrations for {task} at {root} (run `haf-drake collect --task "
                                         f"{task} --episodes 10 --out {root}`, or pass --data)")
-            held = json.loads((root / "meta" / "info.json").read_text()).get("haf_task")
+            held = read_json(root / "meta" / "info.json").get("haf_task")
             if held != task:
                 raise ValueError(f"{root} holds demonstrations of {held!r}, not {task!r}")
         ds = DemoDataset(roots, horizon=lp.horizon, state_features=list(ckpt.state_features(lp.meta)))
         if not 0 <= bc_holdout < len(ds.episodes):
             raise ValueError(f"--bc-holdout {bc_holdout}: needs 0 <= N < {len(ds.episodes)} (the demonstrations)")
-        codec = _make_codec(method, lp.horizon, lp.layout.dim, k, fill)
         demos = list(offline_episodes(ds, lp.normalizer))
         offline, codec, _ = build_offline_buffer(vla, demos, codec, refine_iters=refine_iters)
         round_trip = demo_round_trip(vla, demos, codec, refine_iters=refine_iters)

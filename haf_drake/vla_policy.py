@@ -21,13 +21,36 @@ COMMAND_PERIOD = 0.05
 
 
 def parse_latency(text: str | float) -> str | float:
-    """`none`, `measured` or a number of seconds (a string from the command line, or a number)."""
-    if isinstance(text, (int, float)) or text in ("none", "measured"):
+    """`none`, `measured` or a number of seconds >= 0 (a string from the command line, or a number)."""
+    if text in ("none", "measured"):
         return text
     try:
-        return float(text)
-    except ValueError:
-        raise ValueError(f"latency {text!r}: expected none, measured or seconds") from None
+        seconds = float(text)
+    except (TypeError, ValueError):
+        seconds = float("nan")
+    if not (math.isfinite(seconds) and seconds >= 0):
+        raise ValueError(f"latency {text!r}: expected none, measured or seconds >= 0")
+    return seconds
+
+
+def check_fits(where: str, model_kind: str, horizon: int, kind: str | None, execute: int) -> None:
+    """Refuse a model of another kind than `kind` (flow, haf, act), or a horizon shorter than
+    the `execute` commands played per chunk."""
+    if kind and model_kind.split("-")[0] != kind:
+        raise ValueError(f"{where} holds a {model_kind!r} model, not {kind!r}")
+    if horizon < execute:
+        raise ValueError(f"{where}: horizon {horizon} is shorter than the {execute} commands executed per chunk")
+
+
+def check_checkpoint(run: str, kind: str | None, execute: int) -> None:
+    """Refuse, before any rollout, a checkpoint that cannot load (its config.json and checksums
+    are read, no model is built) or that does not fit (`check_fits`)."""
+    from policies import checkpoint as ckpt
+
+    meta = ckpt.read_meta(run)
+    ckpt.verify_files(ckpt.resolve(run), meta)
+    horizon = meta["model_config"].get("horizon")
+    check_fits(run, meta["model_kind"], horizon if isinstance(horizon, int) else execute, kind, execute)
 
 
 def command_jerk(commands: np.ndarray, joint_channels: list[int], dt: float = COMMAND_PERIOD) -> dict:
@@ -66,11 +89,7 @@ class ChunkedVLAPolicy(TaskPolicy):
             self.policy = LoadedPolicy(self.run, expect_layout=ActionLayout(robot.spec.group_slices()),
                                        expect_robot=robot.spec.name, expect_state_dim=len(proprio_names(robot)),
                                        num_steps=self.num_steps, seed=self.seed)
-        if self.kind and self.policy.kind.split("-")[0] != self.kind:
-            raise ValueError(f"{self.run} holds a {self.policy.kind!r} model, not {self.kind!r}")
-        if self.policy.horizon < self.execute:
-            raise ValueError(f"{self.run}: horizon {self.policy.horizon} is shorter than the {self.execute} "
-                             "commands executed per chunk")
+        check_fits(self.run, self.policy.kind, self.policy.horizon, self.kind, self.execute)
         features = list(ckpt.state_features(self.policy.meta))
         unknown = [k for k in features[1:] if k != ORACLE_KEY]
         if features[0] != ckpt.PROPRIO_KEY or unknown:

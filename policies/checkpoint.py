@@ -151,19 +151,36 @@ def resolve(path: str | Path) -> Path:
     return ckpts[-1]
 
 
+META_FIELDS = {"format_version": int, "model_kind": str, "model_config": dict, "action_layout": dict,
+               "robot": str, "state_dim": int, "sha256": dict}
+
+
 def read_meta(path: str | Path) -> dict[str, Any]:
+    """The checked fields of a checkpoint's config.json (CheckpointError naming the file and
+    the field)."""
     path = resolve(path)
     try:
         meta = json.loads((path / CONFIG).read_text())
-    except (OSError, json.JSONDecodeError) as e:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise CheckpointError(f"corrupt or unreadable {path / CONFIG}: {e}") from e
-    for key in ("format_version", "model_kind", "model_config", "action_layout", "robot",
-                "state_dim", "sha256"):
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"corrupt {path / CONFIG}: a JSON {type(meta).__name__}, not an object "
+                              "of checkpoint fields")
+    for key, kind in META_FIELDS.items():
         if key not in meta:
             raise CheckpointError(f"{path / CONFIG} lacks field {key!r}")
+        if not isinstance(meta[key], kind) or isinstance(meta[key], bool):
+            raise CheckpointError(f"{path / CONFIG}: field {key!r} holds {meta[key]!r}, expected "
+                                  f"{kind.__name__}")
     if meta["format_version"] != FORMAT_VERSION:
         raise CheckpointError(f"{path}: format version {meta['format_version']}, this code "
                               f"reads {FORMAT_VERSION}")
+    try:
+        ActionLayout.from_dict(meta["action_layout"])
+        state_features(meta)
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise CheckpointError(f"{path / CONFIG}: malformed action_layout or state_features "
+                              f"({e!r})") from e
     return meta
 
 
@@ -213,8 +230,12 @@ def load(path: str | Path, expect_layout: ActionLayout | None = None,
     layout = ActionLayout.from_dict(meta["action_layout"])
     normalizer.require(("state", "actions"),
                        {"state": int(meta["state_dim"]), "actions": layout.dim})
-    model = build_policy(meta["model_kind"], layout, int(meta["state_dim"]),
-                         meta["model_config"])
+    try:
+        model = build_policy(meta["model_kind"], layout, int(meta["state_dim"]),
+                             meta["model_config"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path / CONFIG}: no {meta['model_kind']!r} model can be built "
+                              f"from its model_config: {e}") from e
     try:
         model.load_state_dict(weights, strict=True)
     except RuntimeError as e:

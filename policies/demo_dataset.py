@@ -31,10 +31,14 @@ INDEX_KEYS = ("timestamp", "frame_index", "episode_index", "index", "task_index"
 
 
 def _read_json(path: Path) -> dict:
+    """A JSON object from `path` (ValueError naming the file otherwise)."""
     try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"cannot read {path}: {e}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"corrupt {path}: a JSON {type(data).__name__}, not an object")
+    return data
 
 
 def _vector(table, key: str) -> np.ndarray:
@@ -80,17 +84,26 @@ class _Root:
 
     def __init__(self, path: Path):
         self.path = path
-        self.info = _read_json(path / "meta" / "info.json")
-        feats = self.info["features"]
-        self.state_names = feats[STATE_KEY]["names"]
-        self.action_names = feats[ACTION_KEY]["names"]
-        self.extra_keys = [k for k, f in feats.items() if f["dtype"] == "float32"
-                           and k not in (STATE_KEY, ACTION_KEY, "timestamp")]
-        tasks = pq.read_table(path / "meta" / "tasks.parquet").to_pylist()
-        self.tasks = {r["task_index"]: r["task"] for r in tasks}
-        files = sorted((path / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
-        rows = [r for p in files for r in pq.read_table(p).to_pylist()]
-        self.rows = sorted(rows, key=lambda r: r["episode_index"])
+        info_path = path / "meta" / "info.json"
+        if not info_path.exists():
+            raise ValueError(f"{path} is not a LeRobot dataset (no meta/info.json)")
+        self.info = _read_json(info_path)
+        try:
+            feats = self.info["features"]
+            self.state_names = feats[STATE_KEY]["names"]
+            self.action_names = feats[ACTION_KEY]["names"]
+            self.extra_keys = [k for k, f in feats.items() if f["dtype"] == "float32"
+                               and k not in (STATE_KEY, ACTION_KEY, "timestamp")]
+        except (KeyError, TypeError, AttributeError) as e:
+            raise ValueError(f"malformed {info_path}: features: {e!r}") from None
+        try:
+            tasks = pq.read_table(path / "meta" / "tasks.parquet").to_pylist()
+            self.tasks = {r["task_index"]: r["task"] for r in tasks}
+            files = sorted((path / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+            rows = [r for p in files for r in pq.read_table(p).to_pylist()]
+            self.rows = sorted(rows, key=lambda r: r["episode_index"])
+        except (OSError, KeyError, ValueError) as e:      # pyarrow.ArrowInvalid is a ValueError
+            raise ValueError(f"{path}: unreadable meta/tasks.parquet or meta/episodes: {e}") from None
 
     def file(self, kind: str, row: dict, image_key: str) -> Path:
         if kind == "data":

@@ -12,7 +12,7 @@ from haf_drake.episodes import collect
 from policies.demo_dataset import DemoDataset
 
 
-def test_collect_read_back_resume_and_refuse(tmp_path):
+def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     out = tmp_path / "toys"
     first = collect("toy_storage", 1, out, keep_failed=True, duration=1.0, progress=False)
     assert first["kept"] == 1 and first["attempted"] == 1
@@ -73,9 +73,10 @@ def test_collect_read_back_resume_and_refuse(tmp_path):
     meta = ckpt.read_meta(oracle_run)
     assert meta["state_dim"] == 44 and ckpt.state_features(meta) == {
         "observation.state": 38, "observation.privileged.oracle": 6}
-    with pytest.raises(ValueError, match="--oracle must match"):      # a vision base cannot start it
-        main(["train", "--policy", "flow", "--oracle", "--init", str(run), "--data", str(out),
-              "--out", str(tmp_path / "mixed"), "--steps", "1", "--batch-size", "4"])
+    capsys.readouterr()
+    assert main(["train", "--policy", "flow", "--oracle", "--init", str(run), "--data", str(out),   # a vision base
+                 "--out", str(tmp_path / "mixed"), "--steps", "1", "--batch-size", "4"]) == 2      # cannot start it
+    assert "--oracle must match" in capsys.readouterr().err
 
 
 def test_failed_episodes_are_dropped_by_default(tmp_path):

@@ -165,8 +165,10 @@ def test_executor_args():
     assert (resolve_backend(args), args.ray_address) == ("ray", "ray://head:10001")
     with pytest.raises(SystemExit):
         parser.parse_args(["--backend", "threads"])
+    with pytest.raises(SystemExit):                 # refused at parse time, naming --workers
+        parser.parse_args(["--workers", "0"])
     with pytest.raises(ValueError):
-        resolve_backend(parser.parse_args(["--workers", "0"]))
+        resolve_backend(argparse.Namespace(workers=0))
 
 
 def test_no_pydrake_at_import():

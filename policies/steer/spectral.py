@@ -108,6 +108,8 @@ class SpectralCodec:
 
     def __init__(self, horizon: int, action_dim: int, k: int = 8,
                  stats: SpectralStats | None = None, fill: str = "zero"):
+        if not 1 <= k <= horizon:
+            raise ValueError(f"k={k} kept DCT coefficients: needs 1 <= k <= H={horizon} (the chunk horizon)")
         self.horizon, self.action_dim, self.k, self.fill = horizon, action_dim, k, fill
         self.stats = stats or SpectralStats(torch.zeros(k, action_dim),
                                             torch.ones(k, action_dim), 0.0)
