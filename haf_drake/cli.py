@@ -286,6 +286,26 @@ def _vla_args(p) -> None:
                         "SECONDS; default: none")
 
 
+def cmd_export(args) -> int:
+    """A run's best (or latest) checkpoint as a self-contained fp16 checkpoint."""
+    from policies import checkpoint as ckpt
+
+    target = Path(args.out)
+    if target.is_dir() and any(target.iterdir()) and t.folder_kind(target) != "checkpoint":
+        raise ValueError(f"{target} is a folder that is not a checkpoint: export replaces its target whole, "
+                         "so it writes only to a new folder or over a checkpoint")
+    out = ckpt.export_half(args.run, args.out)
+    meta = ckpt.read_meta(out)
+    sizes = {f.name: f.stat().st_size for f in sorted(out.iterdir())}
+    summary = {"run": args.run, "exported_from": meta["extra"]["exported_from"], "out": str(out),
+               "step": meta["step"], "model_kind": meta["model_kind"], "state_features": meta["state_features"],
+               "bytes": sizes}
+    print_table({k: v for k, v in summary.items() if k != "bytes"} | {"weights_mb": sizes[ckpt.WEIGHTS] / 1e6},
+                title=f"export {args.run} -> {out} (fp16)")
+    write_json(args.json, summary, kind=args.command)
+    return 0
+
+
 def cmd_dataset(args) -> int:
     """Validate datasets and load them back through the torch reader."""
     import numpy as np
@@ -501,6 +521,15 @@ def build_parser() -> argparse.ArgumentParser:
     _robot(p)
     _outputs(p, "write the training summary to PATH")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("export", help="a training run's checkpoint as a self-contained fp16 checkpoint",
+                       description="Write the run's best checkpoint (or its latest, or the checkpoint folder given) "
+                                   "with float16 weights, its config and normalizer and no optimizer state: what "
+                                   "is committed. It loads like any checkpoint (into float32 parameters).")
+    p.add_argument("run", type=t.existing_folder, help="training run folder or checkpoint folder")
+    p.add_argument("out", type=t.output_folder, help="checkpoint folder to write (replaced if it is one)")
+    _outputs(p, "write the export summary to PATH")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("dataset", help="validate LeRobot v3 datasets and read them back",
                        description="Check every referenced file and count, decode through the torch reader, "

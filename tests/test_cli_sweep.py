@@ -18,7 +18,7 @@ from haf_drake import argtypes
 from haf_drake.cli import build_parser, main
 from haf_drake.report import write_json
 
-SUBCOMMANDS = {"sim", "collect", "train", "dataset", "eval", "steer", "figure7", "demo", "pushes", "bench"}
+SUBCOMMANDS = {"sim", "collect", "train", "export", "dataset", "eval", "steer", "figure7", "demo", "pushes", "bench"}
 
 TRAIN = ["train", "--policy", "flow", "--data", "{root}/dataset", "--out", "{root}/new_run"]
 STEER = ["steer", "--vla", "{root}/ck_text", "--method", "haf-steer", "--task", "toy_storage",
@@ -109,6 +109,10 @@ CASES = [
     ([*TRAIN, "--init", "{root}/ck_text"], ["ck_text/config.json"]),
     ([*TRAIN, "--init", "{root}/nowhere"], ["nowhere"]),
     ([*TRAIN, "--json", "{root}/eval.json"], ["eval.json", "haf-drake eval"]),
+    # --- export
+    (["export", "{root}/nowhere", "{root}/half"], ["nowhere", "no such folder"]),
+    (["export", "{root}/ck_text", "{root}/half"], ["ck_text/config.json"]),
+    (["export", "{root}/ck_text", "{root}/dataset"], ["dataset", "not a checkpoint"]),
     # --- dataset
     (["dataset", "{root}/nowhere"], ["nowhere", "not a LeRobot dataset"]),
     (["dataset", "{root}/ds_binary"], ["ds_binary/meta/info.json", "codec"]),
@@ -351,3 +355,28 @@ def test_spectral_codec_keeps_between_one_and_h_coefficients(k):
 
     with pytest.raises(ValueError, match="1 <= k <= H=16"):
         SpectralCodec(16, 25, k)
+
+
+def test_export_writes_fp16_and_refuses_to_replace_other_folders(tmp_path, capsys):
+    import torch
+
+    from haf_drake.robots import load_robot_spec
+    from policies import checkpoint as ckpt
+    from policies.factory import build_policy
+    from policies.layout import ActionLayout
+    from policies.normalize import compute_stats
+    from policies.synthetic import SyntheticChunkDataset
+
+    layout = ActionLayout(load_robot_spec("talos").group_slices())
+    model = build_policy("flow", layout, 38, "tiny", horizon=16)
+    stats = compute_stats(SyntheticChunkDataset(layout, 38, horizon=16, size=4))
+    ckpt.save_checkpoint(tmp_path / "run" / "checkpoints" / "step_00000002", model, stats, "talos", step=2)
+    assert main(["export", str(tmp_path / "run"), str(tmp_path / "half"), "--json", str(tmp_path / "e.json")]) == 0
+    assert ckpt.read_meta(tmp_path / "half")["extra"]["weights_dtype"] == "float16"
+    assert ckpt.load(tmp_path / "half").model.kind == "flow"
+    keep = tmp_path / "results"
+    keep.mkdir()
+    (keep / "table.json").write_text("{}")
+    assert main(["export", str(tmp_path / "run"), str(keep)]) == 2
+    assert "not a checkpoint" in capsys.readouterr().err and (keep / "table.json").exists()
+    assert main(["export", str(tmp_path / "run"), str(tmp_path / "half")]) == 0      # over a checkpoint: fine
