@@ -395,6 +395,7 @@ def cmd_train(args) -> int:
         model.stage_loss = args.haf_stage_loss
     summary = train(model, train_ds, cfg, args.out, resume=not args.restart, normalizer=normalizer,
                     val_dataset=val_ds, probe=probe, patience=args.patience)
+    curve = summary.get("history", [])
     summary = {k: v for k, v in summary.items() if k not in ("history", "normalizer")}
     summary["checkpoint"] = str(summary.get("checkpoint"))
     held = held_out_episodes(val_ds)
@@ -406,7 +407,7 @@ def cmd_train(args) -> int:
     print_table({"policy": args.policy, "episodes": len(ds.episodes), "held_out_episodes": len(held),
                  "samples": len(ds), **{k: v for k, v in summary.items() if k != "val_episodes"}},
                 title=f"train {args.policy} -> {args.out}")
-    _write(args, summary)
+    _write(args, summary | {"curve": curve})          # every logged step: loss, validation, probe
     return 0
 
 

@@ -60,7 +60,8 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     args = ["train", "--policy", "flow", "--data", str(out), "--out", str(run), "--steps", "3",
             "--batch-size", "4", "--json", str(tmp_path / "train.json")]
     assert main(args) == 0
-    assert json.loads((tmp_path / "train.json").read_text())["step"] == 3
+    trained = json.loads((tmp_path / "train.json").read_text())
+    assert trained["step"] == 3 and [h["step"] for h in trained["curve"] if "loss" in h][-1] == 3
     assert any(run.rglob("*.safetensors"))
     assert main(args[:-4] + ["--steps", "4", "--batch-size", "4"]) == 0    # resumes from step 3
 
