@@ -97,3 +97,35 @@ def print_rows(rows: list[dict], columns: list[str], title: str | None = None) -
     print("  ".join("-" * w for w in widths))
     for row in cells:
         print("  ".join(v.ljust(w) for v, w in zip(row, widths)))
+
+
+def plot_training_curves(runs: dict[str, str | Path], out: str | Path) -> Path:
+    """Training loss, held-out loss and the open-loop probe (hand error, base velocity RMS) of
+    `train --json` results, one line per run (label -> JSON path), as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("loss", "training loss"), ("val_loss", "held-out loss (whole episodes)"),
+              ("probe/hand_position_error_m", "held-out hand error, m"),
+              ("probe/base_velocity_rms", "held-out base velocity RMS, m/s")]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.2))
+    for label, path in runs.items():
+        curve = json.loads(Path(path).read_text())["curve"]
+        for ax, (key, _) in zip(axes, panels):
+            pts = [(h["step"], h[key]) for h in curve if key in h]
+            if pts:
+                ax.plot(*zip(*pts), label=label, marker="." if key != "loss" else None)
+    for ax, (key, title) in zip(axes, panels):
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+    axes[0].set_yscale("log")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
