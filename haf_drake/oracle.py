@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .tasks import SceneState, TaskInstance, _inside, grasp_points
+from .tasks import SceneState, TaskInstance, _inside, grasp_points, item_position
 
 ORACLE_KEY = "observation.privileged.oracle"
 ORACLE_NAMES = ("item_x", "item_y", "item_z", "goal_x", "goal_y", "goal_z")
@@ -25,7 +25,7 @@ def target_item(inst: TaskInstance, s: SceneState) -> str:
     items = target["items"]
     into = target.get("into")
     for item in items:
-        if into is None or not _inside(np.mean([X.translation() for X in s.objects[item]], axis=0), inst, into):
+        if into is None or not _inside(item_position(s, item), inst, into):
             return item
     return items[-1]
 

@@ -118,15 +118,14 @@ class PolicyCommandSystem(LeafSystem):
         self.last_scene: SceneState | None = None
 
     def _update(self, context, discrete_state) -> None:
-        x = self.state_port.Eval(context)
-        scene, q, v = self.reader.read(x, context.get_time())
-        t = context.get_time()
+        x, t = self.state_port.Eval(context), context.get_time()
+        scene, q, v = self.reader.read(x, t)
         recording = self.record and t >= self.policy.record_from - 1e-9
         want = recording or self.policy.wants_image(self.tick)
         image = None
         if want and self.image_port.HasValue(context):
             image = np.array(self.image_port.Eval(context).data[:, :, :3], copy=True)
-        obs = Observation(context.get_time(), self.tick, q, v, proprioception(q, v), self.instruction, scene, image)
+        obs = Observation(t, self.tick, q, v, proprioception(q, v), self.instruction, scene, image)
         t0 = time.perf_counter()
         cmd = np.asarray(self.policy.act(obs), dtype=float)
         self.policy_wall_s.append(time.perf_counter() - t0)

@@ -178,6 +178,11 @@ def _over_surface(p_W: np.ndarray, inst: TaskInstance, fixture: str, margin: flo
     return bool(abs(p[0]) <= top[0] / 2 + margin and abs(p[1]) <= top[1] / 2 + margin)
 
 
+def item_position(s: SceneState, item: str) -> np.ndarray:
+    """The item's position (world): the mean of its bodies' origins."""
+    return np.mean([X.translation() for X in s.objects[item]], axis=0)
+
+
 def grasp_points(inst: TaskInstance, s: SceneState, item: str) -> list[np.ndarray]:
     """Where a hand holds the item (world): its grasp points, or each body's origin (a chain)."""
     grasp = inst.models[item].grasp
@@ -223,7 +228,7 @@ class Scorer:
 
     # -- predicates
     def _p(self, s: SceneState, item: str) -> np.ndarray:
-        return np.mean([X.translation() for X in s.objects[item]], axis=0)
+        return item_position(s, item)
 
     def _lifted(self, s: SceneState, item: str, dz: float = LIFT_HEIGHT) -> bool:
         return float(self._p(s, item)[2]) > self.z0[item] + dz
