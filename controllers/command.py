@@ -72,8 +72,8 @@ class CommandSanitizer:
     Counts both kinds of event so a study can report them; warns once per channel and kind.
     """
 
-    def __init__(self, layout: CommandLayout):
-        self.layout = layout
+    def __init__(self, layout: CommandLayout, warn: bool = True):
+        self.layout, self.warn = layout, warn
         self.last_good = layout.nominal.copy()
         self.nonfinite_events = 0
         self.clamp_events = 0
@@ -99,6 +99,8 @@ class CommandSanitizer:
         return clamped
 
     def _warn(self, kind: str, idx: np.ndarray) -> None:
+        if not self.warn:
+            return
         for i in idx:
             key = (self.layout.names[i], kind)
             if key not in self._warned:

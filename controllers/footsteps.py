@@ -13,16 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .rotations import rot2, wrap_angle
+
 log = logging.getLogger(__name__)
 
 
-def wrap_angle(a: float) -> float:
-    return float((a + np.pi) % (2.0 * np.pi) - np.pi)
-
-
-def rot2(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s], [s, c]])
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from .footsteps import Footstep, rot2
+from .footsteps import Footstep
+from .rotations import rot2
 
 
 def sole_corners(step: Footstep, half_size: tuple[float, float]) -> np.ndarray:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .footsteps import Footstep, wrap_angle
+from .footsteps import Footstep
+from .rotations import wrap_angle
 
 
 def quintic(u: float) -> tuple[float, float, float]:

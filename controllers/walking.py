@@ -13,14 +13,14 @@ middle) -> stand.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .footsteps import Footstep, FootstepPlanner, GaitTiming, StepLimits, other_side, rot2
+from .footsteps import Footstep, FootstepPlanner, GaitTiming, StepLimits, other_side
 from .lipm_mpc import LipmMpc, MpcPlan, SupportSample
 from .model import RobotModel
+from .rotations import mean_angle, rot2, rot_z, yaw_of
 from .support import hull_halfplanes, rectangle_halfplanes
 from .swing import SwingTrajectory
 from .wbqp import QpReferences
@@ -51,14 +51,6 @@ class WalkingConfig:
     move_threshold: float = 0.02     # |v| (m/s or rad/s) below which a walk command means stop
     adjust_fraction: float = 0.5     # capture-point step adjustment during the first half of a swing
     adjust_deadband: tuple = (0.10, 0.05)  # m beyond the sole before a step is moved (not in nominal gaits)
-
-
-def _yaw_of(R: np.ndarray) -> float:
-    return math.atan2(R[1, 0], R[0, 0])
-
-
-def _mean_yaw(a: float, b: float) -> float:
-    return math.atan2(math.sin(a) + math.sin(b), math.cos(a) + math.cos(b))
 
 
 class WalkingPlanner:
@@ -92,7 +84,7 @@ class WalkingPlanner:
     # -- measured quantities --------------------------------------------------------------
     def _measured_step(self, side: str) -> tuple[Footstep, float]:
         X = self.robot.frame_pose(self.robot.spec.feet[side].sole_frame)
-        return Footstep(side, float(X.translation[0]), float(X.translation[1]), _yaw_of(X.rotation)), float(X.translation[2])
+        return Footstep(side, float(X.translation[0]), float(X.translation[1]), yaw_of(X.rotation)), float(X.translation[2])
 
     def _measured_feet(self) -> None:
         for side in self.sides:
@@ -132,7 +124,7 @@ class WalkingPlanner:
     def _start(self, t: float) -> None:
         self._measured_feet()
         _, self.ground_z = self._measured_step(self.sides[0])
-        self.heading = _mean_yaw(self.feet["left"].yaw, self.feet["right"].yaw)
+        self.heading = mean_angle(self.feet["left"].yaw, self.feet["right"].yaw)
         vy, wz = self.velocity[1], self.velocity[2]
         first_swing = "left" if (vy > 1e-3 or (abs(vy) <= 1e-3 and wz > 1e-3)) else "right"
         timing = self.cfg.timing
@@ -296,7 +288,7 @@ class WalkingPlanner:
         refs.com_xy = 0.5 * (X_WL.translation[:2] + X_WR.translation[:2])
         refs.com_xy_vel = np.zeros(2)
         refs.com_xy_acc = np.zeros(2)
-        refs.R_WB = _rotz(_mean_yaw(_yaw_of(X_WL.rotation), _yaw_of(X_WR.rotation)))
+        refs.R_WB = rot_z(mean_angle(yaw_of(X_WL.rotation), yaw_of(X_WR.rotation)))
         refs.w_WB = np.zeros(3)
         for side in self.sides:
             refs.in_contact[side] = True
@@ -315,7 +307,7 @@ class WalkingPlanner:
             X_WF, V_WF, A_WF = self.swing.evaluate(t - ph.t0)
             refs.foot_pose[swing] = (X_WF, V_WF, A_WF)
             # The pelvis faces between the stance foot and the swinging foot, continuously.
-            yaw = _mean_yaw(self.feet[ph.stance].yaw, _yaw_of(X_WF.rotation))
+            yaw = mean_angle(self.feet[ph.stance].yaw, yaw_of(X_WF.rotation))
             yaw_rate = 0.5 * V_WF[5]
         else:
             s = (t - ph.t0) / max(ph.t1 - ph.t0, 1e-6)
@@ -324,11 +316,6 @@ class WalkingPlanner:
             refs.in_contact[loaded] = refs.in_contact[unloaded] = True
             refs.force_scale[loaded] = min(1.0, (t - ph.t0) / cfg.load_time) if ph.role != "start" else 1.0
             refs.force_scale[unloaded] = 1.0 if ph.role == "stop" else max(0.0, 1.0 - s)
-            yaw, yaw_rate = _mean_yaw(self.feet["left"].yaw, self.feet["right"].yaw), 0.0
-        refs.R_WB = _rotz(yaw)
+            yaw, yaw_rate = mean_angle(self.feet["left"].yaw, self.feet["right"].yaw), 0.0
+        refs.R_WB = rot_z(yaw)
         refs.w_WB = np.array([0.0, 0.0, yaw_rate])
-
-
-def _rotz(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

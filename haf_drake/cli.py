@@ -219,7 +219,7 @@ def cmd_eval(args) -> int:
     result = evaluate_to(args.json, args.policy, args.tasks, args.seeds, ood=args.ood, robot=args.robot,
                          workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
                          steer=args.steer, latency=args.latency, qp_solver=args.qp_solver, execute=args.execute,
-                         on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
+                         duration=args.duration, on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
     rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or [])}
             for t, v in result["tasks"].items()]
     rows.append({"task": "average", "score": result["average_score"]})
@@ -235,9 +235,23 @@ def cmd_eval(args) -> int:
     return 1 if errors and len(errors) == len(result["rollouts"]) else 0
 
 
+def _refuse_hand_space(*vlas: str) -> None:
+    """Steering inverts joint-space demonstration chunks into noise: hand-space VLAs (a RUN or
+    KIND:RUN) are refused."""
+    from policies import checkpoint as ckpt
+
+    for vla in vlas:
+        run = vla.partition(":")[2] if ":" in vla else vla
+        if Path(run).exists() and ckpt.arm_space(ckpt.read_meta(run)) == "hand":
+            raise ValueError(f"{vla}: a hand-space VLA (train --arm-space hand) cannot be steered yet; its "
+                             "offline buffer would need the demonstrations relabelled into hand space")
+
+
 def cmd_steer(args) -> int:
     """Train a steering agent on the simulator (resumable)."""
     from .steer_loop import steer
+
+    _refuse_hand_space(args.vla)
 
     summary = steer(args.vla, args.method, args.task, args.out, data=args.data, ood=args.ood,
                     episodes=args.episodes, robot=args.robot, k=args.k, fill=args.fill, bc_steps=args.bc_steps,
@@ -255,6 +269,7 @@ def cmd_figure7(args) -> int:
     from .figure7 import DEFAULT_TASKS, METHOD_TITLES, run_figure7
 
     tasks = list(DEFAULT_TASKS) if args.tasks is None else args.tasks
+    _refuse_hand_space(*args.vla)
     result = run_figure7(args.vla, tasks, args.out, methods=args.methods, seeds=args.seeds,
                          episodes=args.episodes, bc_steps=args.bc_steps, utd=args.utd, duration=args.duration,
                          data_root=args.data_root, workers=args.workers, backend=resolve_backend(args),
@@ -338,6 +353,61 @@ def cmd_dataset(args) -> int:
 TRAIN_KINDS = ("flow", "haf", "haf-alljoint", "haf-armfirst", "act")
 
 
+def _training_data(data: list[str], spec, horizon: int, cache_gb: float, oracle: bool, arm_space: str):
+    """The demonstration datasets as a model of that kind reads them, and the HandSpace of a
+    hand-space model (else None)."""
+    from policies.demo_dataset import DemoDataset
+
+    from .oracle import ORACLE_KEY
+    from .robots import controller_model
+
+    hands = None
+    if arm_space == "hand":
+        from controllers.hand_space import HandSpace
+
+        hands = HandSpace(controller_model(spec))
+    ds = DemoDataset(data, horizon=horizon, cache_bytes=int(cache_gb * 2**30),
+                     state_features=("observation.state", ORACLE_KEY) if oracle else ("observation.state",),
+                     action_map=hands.to_hand if hands else None, action_names=hands.names if hands else None)
+    if len(ds.recorded_action_names) != len(spec.channels):
+        raise ValueError(f"the datasets hold {len(ds.recorded_action_names)}-dimensional actions, robot "
+                         f"{spec.name!r} has {len(spec.channels)} command channels")
+    return ds, hands
+
+
+def cmd_probe(args) -> int:
+    """Open-loop metrics of a checkpoint on the episodes its training run held out."""
+    from dataclasses import asdict
+
+    from policies import checkpoint as ckpt
+    from policies.train import TrainConfig, held_out_episodes, split_dataset
+
+    from .open_loop import OpenLoopProbe
+    from .oracle import ORACLE_KEY
+    from .robots import controller_model, load_robot_spec
+
+    c = ckpt.load(args.checkpoint)
+    trained = {**asdict(TrainConfig()), **c.meta.get("extra", {}).get("train_config", {})}
+    seed = trained["seed"] if args.seed is None else args.seed
+    val_episodes = trained["val_episodes"] if args.val_episodes is None else args.val_episodes
+    spec = load_robot_spec(c.meta["robot"])
+    features = ckpt.state_features(c.meta)
+    ds, hands = _training_data(args.data, spec, c.model.horizon, args.cache_gb, ORACLE_KEY in features,
+                               ckpt.arm_space(c.meta))
+    _, val = split_dataset(ds, trained["val_fraction"], seed, val_episodes)
+    episodes = held_out_episodes(val)
+    probe = OpenLoopProbe(ds, episodes, spec, controller_model(spec), execute=args.execute, seed=seed,
+                          hand_space=hands)
+    summary = {"checkpoint": str(c.path), "step": c.meta.get("step"), "arm_space": ckpt.arm_space(c.meta),
+               "oracle_perception": ORACLE_KEY in features,
+               "held_out": [{"root": ds.episodes[e]["root"], "episode_index": ds.episodes[e]["episode_index"]}
+                            for e in episodes], **probe(c.model, c.normalizer)}
+    print_table({k: v for k, v in summary.items() if k != "held_out"} | {"held_out": len(episodes)},
+                title=f"open loop on held-out episodes: {args.checkpoint}")
+    _write(args, summary)
+    return 0
+
+
 def cmd_train(args) -> int:
     """Train a policy on demonstration datasets (checkpoints, resume, TensorBoard in --out)."""
     from policies import checkpoint as ckpt
@@ -348,21 +418,21 @@ def cmd_train(args) -> int:
 
     from .robots import load_robot_spec
 
-    if args.threads:
-        import torch
+    import torch
 
+    if args.threads:
         torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)            # a new model's initial weights follow --seed: a rerun trains the same
     spec = load_robot_spec(args.robot)
-    layout = ActionLayout(spec.group_slices())
-    from .oracle import ORACLE_KEY
+    from .robots import controller_model
 
     if args.init:
-        ckpt.read_meta(args.init)            # a missing or corrupt --init: refused before the datasets load
-    ds = DemoDataset(args.data, horizon=args.horizon, cache_bytes=int(args.cache_gb * 2**30),
-                     state_features=("observation.state", ORACLE_KEY) if args.oracle else ("observation.state",))
-    if ds.action_dim != len(spec.channels):
-        raise ValueError(f"the datasets hold {ds.action_dim}-dimensional actions, robot {spec.name!r} has "
-                         f"{len(spec.channels)} command channels")
+        meta = ckpt.read_meta(args.init)     # a missing or corrupt --init: refused before the datasets load
+        if ckpt.arm_space(meta) != args.arm_space:
+            raise ValueError(f"--init {args.init} has arm space {ckpt.arm_space(meta)!r}, not --arm-space "
+                             f"{args.arm_space}")
+    ds, hands = _training_data(args.data, spec, args.horizon, args.cache_gb, args.oracle, args.arm_space)
+    layout = ActionLayout(hands.group_slices() if hands else spec.group_slices())
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
                       warmup_steps=min(100, max(1, args.steps // 10)), val_episodes=args.val_episodes,
                       augment=not args.no_augment,
@@ -385,12 +455,14 @@ def cmd_train(args) -> int:
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
                              language=args.language, **sizes)
     model.state_features = ds.state_features
+    model.arm_space = args.arm_space
+    model.channel_names = {"state": ds.state_names, "actions": ds.action_names}
     probe = None
     if val_ds is not None:
         from .open_loop import OpenLoopProbe
-        from .robots import controller_model
 
-        probe = OpenLoopProbe(ds, held_out_episodes(val_ds), spec, controller_model(spec), seed=args.seed)
+        probe = OpenLoopProbe(ds, held_out_episodes(val_ds), spec, controller_model(spec), seed=args.seed,
+                              hand_space=hands)
     if hasattr(model, "stage_loss"):
         model.stage_loss = args.haf_stage_loss
     summary = train(model, train_ds, cfg, args.out, resume=not args.restart, normalizer=normalizer,
@@ -403,6 +475,7 @@ def cmd_train(args) -> int:
                                for e in held]
     summary["state_features"] = ds.state_features
     summary["oracle_perception"] = bool(args.oracle)
+    summary["arm_space"] = args.arm_space
     summary["normalizer_from"] = args.init if args.init and not args.renormalize else "training episodes"
     print_table({"policy": args.policy, "episodes": len(ds.episodes), "held_out_episodes": len(held),
                  "samples": len(ds), **{k: v for k, v in summary.items() if k != "val_episodes"}},
@@ -499,6 +572,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oracle", action="store_true",
                    help="oracle-perception variant: the target item's grasp point and its goal, in the pelvis "
                         "heading frame (privileged simulator poses), appended to the state")
+    p.add_argument("--arm-space", choices=("joint", "hand"), default="joint",
+                   help="hand: each arm's joint targets are learned with its gripper pose relative to the "
+                        "pelvis (relabelled by forward kinematics), which the closed loop reaches by inverse "
+                        "kinematics from the predicted joints; default: joint")
     p.add_argument("--no-augment", action="store_true",
                    help="train without image augmentation (random shift, brightness, contrast)")
     p.add_argument("--config", default="tiny", choices=["tiny", "small", "base", "default"],
@@ -522,6 +599,20 @@ def build_parser() -> argparse.ArgumentParser:
     _robot(p)
     _outputs(p, "write the training summary to PATH")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("probe", help="open-loop metrics of a checkpoint on its run's held-out episodes",
+                       description="The probe training runs at every validation (base velocity, yaw rate, arm "
+                                   "joints, hand position through forward kinematics, and the closing hand at "
+                                   "each episode's first grasp), for any checkpoint, on the whole episodes its "
+                                   "run held out (the same split from the same datasets, seed and count).")
+    p.add_argument("checkpoint", type=t.existing_folder, help="a training run or checkpoint folder")
+    p.add_argument("--data", nargs="+", required=True, help="the datasets the run was trained on, in the same order")
+    p.add_argument("--val-episodes", type=t.natural, help="default: the run's")
+    p.add_argument("--seed", type=t.seed, help="the split's seed; default: the run's")
+    p.add_argument("--execute", type=t.count, default=40, help="commands executed per chunk; default: 40")
+    p.add_argument("--cache-gb", type=t.non_negative, default=4.0, help="decoded-video cache; default: 4")
+    _outputs(p, "write the metrics to PATH")
+    p.set_defaults(func=cmd_probe)
 
     p = sub.add_parser("export", help="a training run's checkpoint as a self-contained fp16 checkpoint",
                        description="Write the run's best checkpoint (or its latest, or the checkpoint folder given) "
@@ -548,6 +639,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=t.seed_count_or_list, default="10",
                    help="a count N (seeds 0..N-1) or a list/range (0-19, 3,5); default: 10")
     p.add_argument("--ood", action="store_true", help="the out-of-distribution variants")
+    p.add_argument("--duration", type=t.positive, help="episode time limit (s); default: each task's")
     _robot(p)
     _outputs(p, "write per-rollout and per-task results to PATH")
     _qp_solver_arg(p, "osqp")

@@ -14,6 +14,7 @@ from pydrake.math import RigidTransform
 
 from controllers.arm_ik import ArmIK, front_grasp_rotation
 from controllers.command import CommandLayout
+from controllers.rotations import wrap_angle, yaw_of
 
 from .observation import base_yaw
 from .rollout import Observation, TaskPolicy
@@ -36,10 +37,6 @@ CARRY_LEAN = 0.15           # and while carrying (a 0.25 lean tipped a carried b
                             # it lost the cloth on 5 of the first 11 Laundry Loading seeds
 LEAN_SLACK = 0.3            # rad below the image centre a target may sit before the waist leans
 SIDES = ("left", "right")
-
-
-def _wrap(a: float) -> float:
-    return float((a + np.pi) % (2 * np.pi) - np.pi)
 
 
 def _fingers_dir(yaw: float, down: float = np.pi / 4) -> np.ndarray:
@@ -200,9 +197,9 @@ class ScriptedExpert(TaskPolicy):
 
         d, _, _ = errors()
         bearing = float(np.arctan2(d[1], d[0]))
-        if np.linalg.norm(d) > 0.3 and abs(_wrap(bearing - self.heading)) < FACE_GOAL_WITHIN:
-            while self.obs.t < t_end and abs(_wrap(bearing - self.heading)) > 0.02:   # turn towards it
-                drive(0.0, 0.0, float(np.clip(1.5 * _wrap(bearing - self.heading), -0.3, 0.3)))
+        if np.linalg.norm(d) > 0.3 and abs(wrap_angle(bearing - self.heading)) < FACE_GOAL_WITHIN:
+            while self.obs.t < t_end and abs(wrap_angle(bearing - self.heading)) > 0.02:   # turn towards it
+                drive(0.0, 0.0, float(np.clip(1.5 * wrap_angle(bearing - self.heading), -0.3, 0.3)))
                 yield
             while self.obs.t < t_end:                                               # walk there
                 d, ex, ey = errors()
@@ -210,11 +207,11 @@ class ScriptedExpert(TaskPolicy):
                     break
                 bearing = float(np.arctan2(d[1], d[0]))
                 drive(float(np.clip(0.8 * ex, 0.06, 0.3)), float(np.clip(0.8 * ey, -0.05, 0.05)),
-                      float(np.clip(0.5 * _wrap(bearing - self.heading), -0.1, 0.1)))
+                      float(np.clip(0.5 * wrap_angle(bearing - self.heading), -0.1, 0.1)))
                 yield
         while self.obs.t < t_end:                                                   # final heading
             d, ex, ey = errors()
-            e_yaw = _wrap(yaw - self.heading)
+            e_yaw = wrap_angle(yaw - self.heading)
             if np.linalg.norm(d) < tol and abs(e_yaw) < tol_yaw:
                 break
             v = np.clip(0.8 * np.array([ex, ey]), [-0.1, -0.08], [0.1, 0.08])
@@ -226,7 +223,7 @@ class ScriptedExpert(TaskPolicy):
         yield from self.wait(1.6)                              # the stop steps and settling
         self.leaning = False
         self.note("stance", error=[round(float(v), 3) for v in (goal - self.obs.q[:2])],
-                  yaw_error=round(_wrap(yaw - self.yaw), 3))
+                  yaw_error=round(wrap_angle(yaw - self.yaw), 3))
 
     def look_at(self, target: np.ndarray | str) -> None:
         """From now on keep the head camera on `target`: a world point, or an object's name (its
@@ -408,8 +405,7 @@ class ScriptedExpert(TaskPolicy):
 
 def _approach_yaw(inst: TaskInstance, fixture: str) -> float:
     """Face a fixture along its x axis (its front is at -x)."""
-    R = inst.poses[fixture].rotation().matrix()
-    return float(np.arctan2(R[1, 0], R[0, 0]))
+    return yaw_of(inst.poses[fixture].rotation().matrix())
 
 
 def _lateral(sides) -> float:

@@ -16,16 +16,9 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 
 from controllers.model import RobotModel
+from controllers.rotations import R_from_quat_wxyz
 
 
-def _quat_wxyz_to_R(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
-    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
-    return np.array([
-        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
-        [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
-        [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
-    ])
 
 
 class StateMap:
@@ -78,7 +71,7 @@ class StateMap:
         q, v = x[self._q_gather], x[self._v_gather]
         qx, qy, qz, qw = q[3:7].tolist()
         q[3:7] /= math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-        R_WB = _quat_wxyz_to_R(qw, qx, qy, qz)
+        R_WB = R_from_quat_wxyz(qw, qx, qy, qz)
         v[0:6] = (v[0:6].reshape(2, 3) @ R_WB).reshape(6)        # rows R_WB^T v_W, R_WB^T w_W
         return q, v
 
@@ -90,7 +83,7 @@ class StateMap:
         qx, qy, qz, qw = q[3:7]
         qd[b:b + 4] = [qw, qx, qy, qz]
         qd[b + 4:b + 7] = q[0:3]
-        R_WB = _quat_wxyz_to_R(qw, qx, qy, qz)
+        R_WB = R_from_quat_wxyz(qw, qx, qy, qz)
         vd[bv:bv + 3] = R_WB @ v[3:6]
         vd[bv + 3:bv + 6] = R_WB @ v[0:3]
         qd[self.drake_q] = q[self.pin_q]

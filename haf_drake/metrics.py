@@ -7,7 +7,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pinocchio as pin
 
+from controllers.command import CommandSanitizer
 from controllers.controller import WholeBodyController
+from controllers.rotations import yaw_of
 
 from .scenario import CommandScript
 from .wbc_system import WholeBodyControllerSystem
@@ -46,7 +48,7 @@ def logged_trajectories(bundle: SimBundle) -> dict:
         pin.framesForwardKinematics(robot.model, robot.data, q)
         poses = [robot.frame_pose(f.sole_frame) for f in robot.spec.feet.values()]
         soles.append([X.translation.copy() for X in poses])
-        yaws.append([np.arctan2(X.rotation[1, 0], X.rotation[0, 0]) for X in poses])
+        yaws.append([yaw_of(X.rotation) for X in poses])
         pelvis.append(robot.frame_pose(robot.spec.base_body).translation[2])
         Q.append(q)
         V.append(v)
@@ -57,7 +59,9 @@ def logged_trajectories(bundle: SimBundle) -> dict:
 def tracking_metrics(bundle: SimBundle, traj: dict, script: CommandScript | None, settle_s: float) -> dict:
     """RMS tracking error per command group over settled samples, and the feet's slip."""
     robot, layout, controller = bundle.handles.robot, bundle.layout, bundle.controller
-    t, Q, C = traj["t"], traj["q"], traj["command"]
+    t, Q = traj["t"], traj["q"]
+    sanitize = CommandSanitizer(layout, warn=False)         # what the controller was asked to track
+    C = np.stack([sanitize(c) for c in traj["command"]])
     settled = script.settled(t, settle_s) if script is not None else np.broadcast_to(t[:, None] >= settle_s, C.shape)
     groups = {"head": [], "waist": [], "arms": [], "grippers": []}
     for i, ch in enumerate(layout.spec.channels):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.model import RobotModel
+from controllers.rotations import R_from_quat_xyzw, yaw_of
 
 BASE_NAMES = ("pelvis_z", "pelvis_roll", "pelvis_pitch", "base_vx", "base_vy", "base_yaw_rate")
 
@@ -18,17 +19,9 @@ def proprio_names(robot: RobotModel) -> list[str]:
     return [j.name for j in robot.joints] + list(BASE_NAMES)
 
 
-def _quat_xyzw_to_R(x: float, y: float, z: float, w: float) -> np.ndarray:
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def proprioception(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Pinocchio free-flyer (q, v) -> observation.state (float32)."""
-    R_WB = _quat_xyzw_to_R(*q[3:7])
+    R_WB = R_from_quat_xyzw(*q[3:7])
     roll = np.arctan2(R_WB[2, 1], R_WB[2, 2])
     pitch = -np.arcsin(np.clip(R_WB[2, 0], -1.0, 1.0))
     yaw = np.arctan2(R_WB[1, 0], R_WB[0, 0])
@@ -41,5 +34,4 @@ def proprioception(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def base_yaw(q: np.ndarray) -> float:
-    R = _quat_xyzw_to_R(*q[3:7])
-    return float(np.arctan2(R[1, 0], R[0, 0]))
+    return yaw_of(R_from_quat_xyzw(*q[3:7]))

@@ -26,11 +26,14 @@ class OpenLoopProbe:
         execute: commands executed per chunk (decision points every `execute` frames).
         max_points: at most this many decision points (spread over the episodes).
         seed: seed of the sampling noise, the same at every call.
+        hand_space: the `controllers.hand_space.HandSpace` of a hand-space model (its chunks are
+            brought to joint commands as the closed loop does, by inverse kinematics).
     """
 
     def __init__(self, dataset, episodes: list[int], spec: RobotSpec, robot: RobotModel, *, execute: int = 40,
-                 max_points: int = 48, seed: int = 0):
+                 max_points: int = 48, seed: int = 0, hand_space=None):
         self.dataset, self.spec, self.robot, self.execute, self.seed = dataset, spec, robot, execute, seed
+        self.hand_space = hand_space
         points = [(ep, t) for ep in episodes for t in range(0, len(dataset.episode_arrays(ep)["action"]), execute)]
         keep = np.linspace(0, len(points) - 1, min(max_points, len(points))).round().astype(int) if points else []
         self.points = [points[i] for i in sorted(set(keep))]
@@ -41,6 +44,25 @@ class OpenLoopProbe:
         self.joint_q = {i: robot.joints[robot.joint_index[ch.joint]].idx_q
                         for i, ch in enumerate(spec.channels) if ch.joint}
         self.hand_frames = [robot.model.getFrameId(f) for f in spec.hands.values()]
+        self.grasps = self._grasp_points(episodes)
+
+    def _grasp_points(self, episodes: list[int]) -> list[tuple[int, int, int, int]]:
+        """(episode, decision frame, offset, hand) of each held-out episode's first grasp: the
+        decision half a chunk before the expert closes a gripper, scored at the closing frame."""
+        grip = {i: list(self.spec.hands).index(ch.gripper) for i, ch in enumerate(self.spec.channels)
+                if ch.gripper in self.spec.hands}
+        out = []
+        for ep in episodes:
+            a = self.dataset.episode_arrays(ep)["action"]
+            if self.hand_space is not None:
+                a = self.hand_space.joint_part(a)
+            closes = [(t, hand) for i, hand in grip.items()
+                      for t in np.flatnonzero((a[:-1, i] > 0.5) & (a[1:, i] <= 0.5)) + 1]
+            if closes:
+                t, hand = min(closes)
+                t0 = max(0, t - self.execute // 2)
+                out.append((ep, t0, t - t0, hand))
+        return out
 
     def _hands(self, commands: np.ndarray) -> np.ndarray:
         """Hand positions in the base frame (T, hands, 3) for joint commands (T, D)."""
@@ -59,9 +81,39 @@ class OpenLoopProbe:
     def __call__(self, model, normalizer) -> dict:
         if not self.points:
             return {}
+        _, pred, true, mask = self._predict(model, normalizer, self.points)
+        p, y = pred[mask], true[mask]                       # (valid steps, D)
+        # The waist as demonstrated, so the hand error is the arms' alone.
+        p_arm = y.copy()
+        p_arm[:, self.i_arm] = p[:, self.i_arm]
+        hand_err = np.linalg.norm(self._hands(p_arm) - self._hands(y), axis=-1)
+        rms = lambda a: float(np.sqrt(np.mean(np.square(a))))  # noqa: E731
+        vel = rms(np.linalg.norm(p[:, self.i_vxy] - y[:, self.i_vxy], axis=-1))
+        hand = float(hand_err.mean())
+        out = {"base_velocity_rms": vel, "yaw_rate_rms": rms(p[:, self.i_yaw] - y[:, self.i_yaw]),
+               "arm_joint_rms": rms(p[:, self.i_arm] - y[:, self.i_arm]), "hand_position_error_m": hand,
+               "score_m": hand + vel * 1.0, "decision_points": len(self.points)}
+        if self.grasps:
+            out["grasp_hand_error_m"] = self._grasp_error(model, normalizer)
+        return out
+
+    def _grasp_error(self, model, normalizer) -> float:
+        """Mean error of the closing hand at the grasp frames (see `_grasp_points`), m."""
+        _, pred, true, _ = self._predict(model, normalizer, [(ep, t0) for ep, t0, _, _ in self.grasps])
+        errs = []
+        for (_, _, k, hand), pc, yc in zip(self.grasps, pred, true):
+            p_arm = yc[k:k + 1].copy()
+            p_arm[:, self.i_arm] = pc[k:k + 1, self.i_arm]
+            errs.append(float(np.linalg.norm(self._hands(p_arm)[0, hand] - self._hands(yc[k:k + 1])[0, hand])))
+        return float(np.mean(errs))
+
+    @torch.no_grad()
+    def _predict(self, model, normalizer, points: list[tuple[int, int]]):
+        """Items at `points` (episode, frame); the model's chunks and the demonstrated ones (N,
+        execute, D) as joint commands, and their masks."""
         was_training = model.training
         model.eval()
-        items = [self.dataset[self.dataset.item_index(ep, t)] for ep, t in self.points]
+        items = [self.dataset[self.dataset.item_index(ep, t)] for ep, t in points]
         obs = {"image": np.stack([it["image"] for it in items]),
                "state": normalizer.normalize("state", np.stack([it["state"] for it in items])),
                "instruction": [it["instruction"] for it in items]}
@@ -71,14 +123,7 @@ class OpenLoopProbe:
         pred = normalizer.unnormalize("actions", out).cpu().numpy()[:, :self.execute]
         true = np.stack([it["actions"] for it in items])[:, :self.execute]
         mask = np.stack([it["action_mask"] for it in items])[:, :self.execute]
-        p, y = pred[mask], true[mask]                       # (valid steps, D)
-        # The waist as demonstrated, so the hand error is the arms' alone.
-        p_arm = y.copy()
-        p_arm[:, self.i_arm] = p[:, self.i_arm]
-        hand_err = np.linalg.norm(self._hands(p_arm) - self._hands(y), axis=-1)
-        rms = lambda a: float(np.sqrt(np.mean(np.square(a))))  # noqa: E731
-        vel = rms(np.linalg.norm(p[:, self.i_vxy] - y[:, self.i_vxy], axis=-1))
-        hand = float(hand_err.mean())
-        return {"base_velocity_rms": vel, "yaw_rate_rms": rms(p[:, self.i_yaw] - y[:, self.i_yaw]),
-                "arm_joint_rms": rms(p[:, self.i_arm] - y[:, self.i_arm]), "hand_position_error_m": hand,
-                "score_m": hand + vel * 1.0, "decision_points": len(self.points)}
+        if self.hand_space is not None:              # to joint commands, chunk by chunk as executed
+            pred = np.stack([self.hand_space.to_joint(c) for c in pred])
+            true = self.hand_space.joint_part(true)
+        return items, pred, true, mask

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from controllers.rotations import yaw_of
+
 from .tasks import SceneState, TaskInstance, _inside, grasp_points, item_position
 
 ORACLE_KEY = "observation.privileged.oracle"
@@ -44,8 +46,7 @@ def goal_W(inst: TaskInstance) -> np.ndarray:
 def oracle_state(inst: TaskInstance, s: SceneState) -> np.ndarray:
     """(6,) float32: grasp point of the target item, then its goal, in the pelvis heading frame."""
     X_WP = s.pelvis
-    R = X_WP.rotation().matrix()
-    yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+    yaw = yaw_of(X_WP.rotation().matrix())
     c, si = np.cos(yaw), np.sin(yaw)
     R_HW = np.array([[c, si, 0.0], [-si, c, 0.0], [0.0, 0.0, 1.0]])
     p_WP = X_WP.translation()

@@ -95,6 +95,13 @@ def _sole_offset(root: ET.Element, spec: RobotSpec, side: str) -> tuple[float, f
     raise ValueError(f"sole frame {foot.sole_frame!r} not found in the URDF")
 
 
+def cache_key(src: Path, spec: RobotSpec, convert_meshes: bool, variant: str) -> str:
+    """What a prepared URDF is made from: this code's version, the whole source file, the spec
+    and the options."""
+    digest = hashlib.sha1(src.read_bytes()).hexdigest()
+    return hashlib.sha1(f"{PREP_VERSION}|{digest}|{spec}|{convert_meshes}|{variant}".encode()).hexdigest()[:12]
+
+
 def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True, variant: str = "drake") -> Path:
     """Return the path of a prepared URDF for `spec`, building it (and its OBJ meshes) once.
 
@@ -107,7 +114,7 @@ def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True, variant: str =
     src = robots_dir / spec.urdf
     if not src.exists():
         raise FileNotFoundError(f"robot spec {spec.name!r} names {spec.urdf}, not found under {robots_dir}")
-    key = hashlib.sha1(f"{PREP_VERSION}|{src.read_bytes().hex()[:4096]}|{spec}|{convert_meshes}|{variant}".encode()).hexdigest()[:12]
+    key = cache_key(src, spec, convert_meshes, variant)
     out_dir = cache_dir() / "robots" / spec.name
     out = out_dir / f"{spec.name}_{variant}_{key}.urdf"
     if out.exists():

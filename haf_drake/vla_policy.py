@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .oracle import ORACLE_KEY, oracle_state
+from .oracle import ORACLE_KEY, ORACLE_NAMES, oracle_state
 from .rollout import Observation, TaskPolicy
 
 COMMAND_PERIOD = 0.05
@@ -77,6 +77,7 @@ class ChunkedVLAPolicy(TaskPolicy):
         self.executed: list[np.ndarray] = []
         self.joint_channels: list[int] = []
         self.oracle_perception, self.inst = False, None    # set from the checkpoint on reset
+        self.hands = None                                   # a HandSpace, for hand-space checkpoints
 
     def reset(self, inst, layout, robot) -> None:
         from policies import checkpoint as ckpt
@@ -85,10 +86,20 @@ class ChunkedVLAPolicy(TaskPolicy):
 
         from .observation import proprio_names
 
+        meta = self.policy.meta if self.policy else ckpt.read_meta(self.run)
+        self.hands = None
+        if ckpt.arm_space(meta) == "hand":
+            from controllers.hand_space import HandSpace
+
+            self.hands = HandSpace(robot)
+        expect = ActionLayout(self.hands.group_slices() if self.hands else robot.spec.group_slices())
+        oracle = list(ORACLE_NAMES) if ORACLE_KEY in ckpt.state_features(meta) else []
+        names = {"state": proprio_names(robot) + oracle,
+                 "actions": self.hands.names if self.hands else [c.name for c in robot.spec.channels]}
         if self.policy is None:
-            self.policy = LoadedPolicy(self.run, expect_layout=ActionLayout(robot.spec.group_slices()),
+            self.policy = LoadedPolicy(self.run, expect_layout=expect,
                                        expect_robot=robot.spec.name, expect_state_dim=len(proprio_names(robot)),
-                                       num_steps=self.num_steps, seed=self.seed)
+                                       num_steps=self.num_steps, seed=self.seed, expect_names=names)
         check_fits(self.run, self.policy.kind, self.policy.horizon, self.kind, self.execute)
         features = list(ckpt.state_features(self.policy.meta))
         unknown = [k for k in features[1:] if k != ORACLE_KEY]
@@ -124,10 +135,16 @@ class ChunkedVLAPolicy(TaskPolicy):
             switch, chunk, start = self.pending
             self.chunk, self.index, self.pending = chunk, start + obs.tick - switch, None
         if self.chunk is not None and self.index < len(self.chunk):
-            self.hold = np.asarray(self.chunk[self.index], float)   # past the chunk's end: hold its last
+            self.hold = self.command(self.chunk[self.index])   # past the chunk's end: hold its last
             self.index += 1
         self.executed.append(self.hold.copy())
         return self.hold.copy()
+
+    def command(self, row: np.ndarray) -> np.ndarray:
+        """One row of a chunk as the whole-body command (hand-space rows: through the arms' IK)."""
+        if self.hands is not None:
+            return self.hands.to_joint(row)[0]
+        return np.asarray(row, float)
 
     def predict(self, obs: Observation) -> tuple[np.ndarray, float]:
         """A chunk (H, D) in robot units for this observation, and the seconds it took."""
@@ -145,5 +162,5 @@ class ChunkedVLAPolicy(TaskPolicy):
         """What a rollout reports about this policy: latency and command smoothness."""
         lat = np.asarray(self.latencies_s)
         return {"chunks": len(lat), "latency_ms_mean": 1e3 * float(lat.mean()) if len(lat) else None,
-                "oracle_perception": self.oracle_perception,
+                "oracle_perception": self.oracle_perception, "arm_space": "hand" if self.hands else "joint",
                 **command_jerk(np.asarray(self.executed), self.joint_channels)}

@@ -22,7 +22,7 @@ import shutil
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import torch
 from safetensors.torch import load_file, save_file
@@ -85,13 +85,32 @@ def state_features(meta: Mapping[str, Any]) -> dict[str, int]:
     return dict(meta.get("state_features") or {PROPRIO_KEY: int(meta["state_dim"])})
 
 
+ARM_SPACES = ("joint", "hand")
+
+
+def arm_space(meta: Mapping[str, Any]) -> str:
+    """How a checkpoint's arm channels are expressed (checkpoints without the field: joints)."""
+    space = meta.get("arm_space", "joint")
+    if space not in ARM_SPACES:
+        raise ValueError(f"arm_space {space!r}, expected one of {ARM_SPACES}")
+    return space
+
+
 def model_meta(model: nn.Module, robot: str) -> dict[str, Any]:
     features = model.state_features or {PROPRIO_KEY: int(model.state_dim)}
     if sum(features.values()) != int(model.state_dim):
         raise ValueError(f"state features {features} do not add up to state_dim {model.state_dim}")
-    return {"format_version": FORMAT_VERSION, "model_kind": model.kind,
+    names = {k: list(v) for k, v in (model.channel_names or {}).items()}
+    return {"format_version": FORMAT_VERSION, "model_kind": model.kind, "channel_names": names,
             "model_config": model.config.to_dict(), "action_layout": model.layout.to_dict(),
-            "robot": robot, "state_dim": int(model.state_dim), "state_features": dict(features)}
+            "robot": robot, "state_dim": int(model.state_dim), "state_features": dict(features),
+            "arm_space": model.arm_space}
+
+
+def _remove_stale(path: Path) -> None:
+    """Delete the temporary and set-aside folders that killed writes of `path` left beside it."""
+    for stale in [*path.parent.glob(f".{path.name}.tmp-*"), *path.parent.glob(f".{path.name}.old-*")]:
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 def save_checkpoint(path: str | Path, model: nn.Module, normalizer: Normalizer, robot: str,
@@ -107,8 +126,8 @@ def save_checkpoint(path: str | Path, model: nn.Module, normalizer: Normalizer, 
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale(path)
     tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     sd = state_dict if state_dict is not None else model.state_dict()
     save_file({k: v.detach().cpu().contiguous() for k, v in sd.items()}, str(tmp / WEIGHTS))
@@ -178,16 +197,19 @@ def read_meta(path: str | Path) -> dict[str, Any]:
     try:
         ActionLayout.from_dict(meta["action_layout"])
         state_features(meta)
+        arm_space(meta)
     except (KeyError, TypeError, ValueError, IndexError) as e:
-        raise CheckpointError(f"{path / CONFIG}: malformed action_layout or state_features "
+        raise CheckpointError(f"{path / CONFIG}: malformed action_layout, state_features or arm_space "
                               f"({e!r})") from e
     return meta
 
 
 def check_compatible(meta: Mapping[str, Any], expect_layout: ActionLayout | None = None,
                      expect_robot: str | None = None, expect_state_dim: int | None = None,
-                     where: str = "checkpoint") -> None:
-    """Raise :class:`CheckpointMismatch` naming the first field that differs."""
+                     where: str = "checkpoint", expect_names: Mapping[str, Sequence[str]] | None = None) -> None:
+    """Raise :class:`CheckpointMismatch` naming the first field that differs. `expect_names`
+    ("state", "actions": channel names in order) is checked against the names the checkpoint
+    was trained with, where it records them."""
     if expect_robot is not None and meta["robot"] != expect_robot:
         raise CheckpointMismatch(f"{where} robot differs: it was made for {meta['robot']!r}, "
                                  f"expected {expect_robot!r}")
@@ -199,6 +221,17 @@ def check_compatible(meta: Mapping[str, Any], expect_layout: ActionLayout | None
     if expect_state_dim is not None and proprio != int(expect_state_dim):
         raise CheckpointMismatch(f"{where} state_dim differs: {proprio} vs expected "
                                  f"{expect_state_dim} ({PROPRIO_KEY})")
+    recorded = meta.get("channel_names") or {}
+    for key, want in (expect_names or {}).items():
+        have = recorded.get(key)
+        if have is None:
+            continue
+        diff = next((i for i, (a, b) in enumerate(zip(have, want)) if a != b), None)
+        if diff is not None or len(have) != len(want):
+            at = diff if diff is not None else min(len(have), len(want))
+            raise CheckpointMismatch(f"{where} {key} channel {at} differs: trained on "
+                                     f"{have[at] if at < len(have) else 'nothing'!r}, the loop gives "
+                                     f"{want[at] if at < len(want) else 'nothing'!r}")
 
 
 def verify_files(path: Path, meta: Mapping[str, Any], names=(WEIGHTS, STATS)) -> None:
@@ -213,13 +246,14 @@ def verify_files(path: Path, meta: Mapping[str, Any], names=(WEIGHTS, STATS)) ->
 
 def load(path: str | Path, expect_layout: ActionLayout | None = None,
          expect_robot: str | None = None, expect_state_dim: int | None = None,
-         map_location: str | torch.device = "cpu") -> Checkpoint:
+         map_location: str | torch.device = "cpu",
+         expect_names: Mapping[str, Sequence[str]] | None = None) -> Checkpoint:
     """Load a checkpoint (folder or run folder) after checking it fits the robot."""
     from .factory import build_policy
 
     path = resolve(path)
     meta = read_meta(path)
-    check_compatible(meta, expect_layout, expect_robot, expect_state_dim)
+    check_compatible(meta, expect_layout, expect_robot, expect_state_dim, expect_names=expect_names)
     verify_files(path, meta)
     try:
         weights = load_file(str(path / WEIGHTS), device=str(map_location))
@@ -246,6 +280,8 @@ def load(path: str | Path, expect_layout: ActionLayout | None = None,
         raise CheckpointError(f"{path / CONFIG}: state_features {features} do not add up to "
                               f"state_dim {meta['state_dim']}")
     model.state_features = features
+    model.arm_space = arm_space(meta)
+    model.channel_names = meta.get("channel_names") or None
     return Checkpoint(model.to(map_location).eval(), normalizer, meta, path)
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 from collections import OrderedDict
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import av
 import numpy as np
@@ -136,17 +136,25 @@ class DemoDataset(Dataset):
         state_features: float vector features concatenated, in order, into each item's
             "state" (default: the proprioception alone; the oracle-perception variant adds
             ``observation.privileged.oracle``).
+        action_map, action_names: relabel each episode's actions (T, A) -> (T, A') at load, e.g.
+            into hand space (``controllers.hand_space``), with the new channels' names.
     """
 
     def __init__(self, roots: str | Path | Iterable[str | Path], horizon: int = 100, *,
                  image_key: str = "observation.images.head", cache_frames: bool = True,
-                 cache_bytes: int = 512 * 2**20, state_features: Sequence[str] = (STATE_KEY,)):
+                 cache_bytes: int = 512 * 2**20, state_features: Sequence[str] = (STATE_KEY,),
+                 action_map: Callable[[np.ndarray], np.ndarray] | None = None,
+                 action_names: Sequence[str] | None = None):
         paths = [roots] if isinstance(roots, (str, Path)) else list(roots)
         if not paths:
             raise ValueError("DemoDataset needs at least one root")
         self.state_keys = list(state_features)
         if not self.state_keys or self.state_keys[0] != STATE_KEY:
             raise ValueError(f"state_features must start with {STATE_KEY!r}, got {self.state_keys}")
+        if (action_map is None) != (action_names is None):
+            raise ValueError("action_map and action_names go together")
+        self.action_map = action_map
+        self._action_names = None if action_names is None else list(action_names)
         self.horizon, self.image_key = int(horizon), image_key
         self.cache_frames, self.cache_bytes = cache_frames, int(cache_bytes)
         self._roots = [_Root(Path(p)) for p in paths]
@@ -186,8 +194,14 @@ class DemoDataset(Dataset):
         root = self._roots[root_index]
         t = root.table(row, [*self.state_keys, ACTION_KEY, "task_index", "frame_index"])
         state = np.concatenate([_vector(t, k) for k in self.state_keys], axis=1)
+        action = _vector(t, ACTION_KEY)
+        if self.action_map is not None:
+            action = np.asarray(self.action_map(action), np.float32)
+            if action.shape[1] != len(self._action_names):
+                raise ValueError(f"action_map gives {action.shape[1]} channels, action_names "
+                                 f"has {len(self._action_names)}")
         return {"root": root_index, "row": row, "state": state,
-                "action": _vector(t, ACTION_KEY), "task_index": t.column("task_index").to_numpy()}
+                "action": action, "task_index": t.column("task_index").to_numpy()}
 
     # -- properties
 
@@ -207,7 +221,7 @@ class DemoDataset(Dataset):
 
     @property
     def action_dim(self) -> int:
-        return len(self._roots[0].action_names)
+        return len(self.action_names)
 
     @property
     def state_names(self) -> list[str]:
@@ -215,8 +229,14 @@ class DemoDataset(Dataset):
         return [n for k in self.state_keys for n in feats[k]["names"]]
 
     @property
-    def action_names(self) -> list[str]:
+    def recorded_action_names(self) -> list[str]:
+        """The action channels as the datasets hold them (before any `action_map`)."""
         return list(self._roots[0].action_names)
+
+    @property
+    def action_names(self) -> list[str]:
+        """The items' action channels: the datasets' own, or those of `action_map`."""
+        return list(self._action_names or self.recorded_action_names)
 
     @property
     def image_shape(self) -> tuple[int, int, int]:

@@ -13,6 +13,11 @@ class ChunkPolicyMixin:
     oracle-perception features); saved in and restored from the checkpoint."""
 
     state_features: dict[str, int] | None = None
+    # "joint": the arm channels are joint targets; "hand": each arm's joint targets are followed by
+    # its gripper pose (controllers.hand_space), which the closed loop turns into joints
+    arm_space: str = "joint"
+    # the dataset channel names the model was trained on, {"state": [...], "actions": [...]}
+    channel_names: dict[str, list[str]] | None = None
 
     @property
     def horizon(self) -> int:

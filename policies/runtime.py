@@ -21,15 +21,16 @@ from .layout import ActionLayout
 class LoadedPolicy:
     """Args:
         path: run folder or checkpoint folder.
-        expect_layout, expect_robot, expect_state_dim: refused when the checkpoint differs.
+        expect_layout, expect_robot, expect_state_dim, expect_names: refused when the checkpoint
+            differs (`policies.checkpoint.check_compatible`).
         num_steps: Euler steps per sample (flow / HAF; per stage for HAF).
         seed: seed of the sampling noise generator.
     """
 
     def __init__(self, path: str | Path, expect_layout: ActionLayout | None = None,
                  expect_robot: str | None = None, expect_state_dim: int | None = None,
-                 num_steps: int | None = None, seed: int = 0):
-        c = ckpt.load(path, expect_layout, expect_robot, expect_state_dim)
+                 num_steps: int | None = None, seed: int = 0, expect_names=None):
+        c = ckpt.load(path, expect_layout, expect_robot, expect_state_dim, expect_names=expect_names)
         self.model, self.normalizer, self.meta, self.path = c.model, c.normalizer, c.meta, c.path
         self.layout = c.layout
         self.num_steps = num_steps

@@ -18,7 +18,7 @@ from haf_drake import argtypes
 from haf_drake.cli import build_parser, main
 from haf_drake.report import write_json
 
-SUBCOMMANDS = {"sim", "collect", "train", "export", "dataset", "eval", "steer", "figure7", "demo", "pushes", "bench"}
+SUBCOMMANDS = {"sim", "collect", "train", "probe", "export", "dataset", "eval", "steer", "figure7", "demo", "pushes", "bench"}
 
 TRAIN = ["train", "--policy", "flow", "--data", "{root}/dataset", "--out", "{root}/new_run"]
 STEER = ["steer", "--vla", "{root}/ck_text", "--method", "haf-steer", "--task", "toy_storage",
@@ -110,6 +110,9 @@ CASES = [
     ([*TRAIN, "--init", "{root}/nowhere"], ["nowhere"]),
     ([*TRAIN, "--json", "{root}/eval.json"], ["eval.json", "haf-drake eval"]),
     # --- export
+    (["probe", "{root}/nowhere", "--data", "{root}/dataset"], ["nowhere", "no such folder"]),
+    (["probe", "{root}/ck_text", "--data", "{root}/dataset"], ["ck_text/config.json"]),
+    (["probe", "{root}/ck_text", "--data", "{root}/dataset", "--execute", "0"], ["--execute", "'0'"]),
     (["export", "{root}/nowhere", "{root}/half"], ["nowhere", "no such folder"]),
     (["export", "{root}/ck_text", "{root}/half"], ["ck_text/config.json"]),
     (["export", "{root}/ck_text", "{root}/dataset"], ["dataset", "not a checkpoint"]),

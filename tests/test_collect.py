@@ -65,6 +65,12 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     assert any(run.rglob("*.safetensors"))
     assert main(args[:-4] + ["--steps", "4", "--batch-size", "4"]) == 0    # resumes from step 3
 
+    # `probe` scores a checkpoint open loop on the episode its run held out, as training did.
+    assert main(["probe", str(run), "--data", str(out), "--json", str(tmp_path / "probe.json")]) == 0
+    probed = json.loads((tmp_path / "probe.json").read_text())
+    assert probed["step"] in (1, 2, 3, 4) and len(probed["held_out"]) == 1 and probed["decision_points"] >= 1
+    assert probed["held_out"][0]["episode_index"] in (0, 1) and probed["hand_position_error_m"] >= 0
+
     # The oracle-perception variant reads the privileged target and goal as 6 more state entries.
     oracle_run = tmp_path / "oracle"
     assert main(["train", "--policy", "flow", "--oracle", "--data", str(out), "--out", str(oracle_run),
@@ -78,6 +84,21 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     assert main(["train", "--policy", "flow", "--oracle", "--init", str(run), "--data", str(out),   # a vision base
                  "--out", str(tmp_path / "mixed"), "--steps", "1", "--batch-size", "4"]) == 2      # cannot start it
     assert "--oracle must match" in capsys.readouterr().err
+
+    # Hand space: the arms' joint targets plus their gripper poses, 43 channels; not from a joint base.
+    hand_run = tmp_path / "hand"
+    assert main(["train", "--policy", "flow", "--arm-space", "hand", "--data", str(out), "--out", str(hand_run),
+                 "--steps", "2", "--batch-size", "4"]) == 0
+    meta = ckpt.read_meta(hand_run)
+    assert ckpt.arm_space(meta) == "hand" and ckpt.load(hand_run).layout.dim == 43
+    assert ckpt.arm_space(ckpt.read_meta(run)) == "joint"
+    capsys.readouterr()
+    assert main(["train", "--policy", "flow", "--arm-space", "hand", "--init", str(run), "--data", str(out),
+                 "--out", str(tmp_path / "mixed_arms"), "--steps", "1", "--batch-size", "4"]) == 2
+    assert "arm space 'joint'" in capsys.readouterr().err
+    assert main(["steer", "--vla", str(hand_run), "--method", "haf-steer", "--task", "toy_storage",
+                 "--out", str(tmp_path / "steer_hand")]) == 2                     # not steerable yet
+    assert "cannot be steered yet" in capsys.readouterr().err and not (tmp_path / "steer_hand").exists()
 
 
 def test_failed_episodes_are_dropped_by_default(tmp_path):

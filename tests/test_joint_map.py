@@ -77,3 +77,17 @@ def test_dynamics_and_frames_agree(handles):
                      *(f.sole_frame for f in robot.spec.feet.values())]:
             X_WF = plant.GetFrameByName(name).CalcPoseInWorld(context)
             assert np.allclose(X_WF.GetAsMatrix4(), robot.data.oMf[robot.model.getFrameId(name)].homogeneous, atol=1e-9)
+
+
+def test_urdf_cache_key_reads_the_whole_source(tmp_path):
+    """Two URDFs that differ only past their first kilobytes get different prepared files."""
+    from haf_drake.urdf_prep import cache_key
+
+    spec = load_robot_spec("talos")
+    head = "<robot name='r'>" + " " * 10_000
+    a, b = tmp_path / "a.urdf", tmp_path / "b.urdf"
+    a.write_text(head + "<link name='x'/></robot>")
+    b.write_text(head + "<link name='y'/></robot>")
+    assert cache_key(a, spec, True, "drake") != cache_key(b, spec, True, "drake")
+    assert cache_key(a, spec, True, "drake") == cache_key(a, spec, True, "drake")
+    assert cache_key(a, spec, True, "drake") != cache_key(a, spec, True, "pinocchio")

@@ -39,6 +39,8 @@ def demos(tmp_path_factory, talos):
         action[:, layout.index("vx")] = 0.2 * np.sin(3 * s[:, 0] + ep)
         arm = [i for i, ch in enumerate(spec.channels) if ch.group == "manip" and ch.joint]
         action[:, arm] += 0.3 * np.sin(2 * s + np.arange(len(arm)) + ep)
+        if ep == 0:
+            action[60:, layout.index("left_gripper")] = 0.0                  # a grasp at frame 60
         state = rng.normal(size=(T, len(proprio_names(robot))))      # unique rows identify the item
         frames = np.full((T, spec.camera.height, spec.camera.width, 3), 40 * ep, np.uint8)
         w.add_episode(frames, state, action, f"put the toy away {ep}", seed=ep, score=100.0,
@@ -69,7 +71,9 @@ def test_probe_is_zero_for_the_demonstrated_chunk_and_measures_a_known_offset(de
     probe = OpenLoopProbe(demos, [0, 2], spec, robot)
     perfect = probe(ChunkOracle(demos, normalizer, 0.0), normalizer)
     assert perfect["decision_points"] == 6                              # frames 0, 40, 80 of two episodes
-    for key in ("base_velocity_rms", "yaw_rate_rms", "arm_joint_rms", "hand_position_error_m"):
+    assert probe.grasps == [(0, 40, 20, 0)]                             # decided 20 frames before, left hand
+    for key in ("base_velocity_rms", "yaw_rate_rms", "arm_joint_rms", "hand_position_error_m",
+                "grasp_hand_error_m"):
         assert perfect[key] == pytest.approx(0.0, abs=1e-4), key
     offset = np.zeros(len(spec.channels), np.float32)
     shoulder = [i for i, ch in enumerate(spec.channels) if ch.group == "manip" and ch.joint][0]
@@ -81,6 +85,7 @@ def test_probe_is_zero_for_the_demonstrated_chunk_and_measures_a_known_offset(de
     assert off["base_velocity_rms"] == pytest.approx(0.05, rel=1e-3)
     # 0.1 rad at the shoulder moves one hand by about 0.1 x arm length (0.5-0.6 m); the other stays.
     assert 0.01 < off["hand_position_error_m"] < 0.05
+    assert 0.02 < off["grasp_hand_error_m"] < 0.1                       # the moved (left) hand, at the grasp
     assert off["score_m"] == pytest.approx(off["hand_position_error_m"] + 0.05, rel=1e-3)
 
 

@@ -5,6 +5,7 @@ import json
 import re
 
 import numpy as np
+import pytest
 
 from haf_drake.cli import main
 from haf_drake.scenario import Push, Scenario
@@ -106,3 +107,28 @@ def test_cli_sim_writes_json(tmp_path, capsys):
     assert set(data["qp"]) >= {"ticks", "median_us", "p99_us", "failures"}
     assert set(data["tracking_rms"]) >= {"head", "waist", "arms", "pelvis_height"}
     assert "fell" in capsys.readouterr().out
+
+
+def test_tracking_error_is_measured_against_the_clamped_command():
+    """An out-of-range arm command is clamped by the controller; the tracking RMS compares the
+    joints with what was tracked (a few tenths of a radian here), not with 1e30."""
+    from types import SimpleNamespace
+
+    from controllers.command import CommandLayout
+    from haf_drake.metrics import tracking_metrics
+    from haf_drake.robots import controller_model, load_robot_spec
+
+    robot = controller_model(load_robot_spec("talos"))
+    layout = CommandLayout.for_robot(robot)
+    n = 5
+    command = np.tile(layout.nominal, (n, 1))
+    command[:, layout.index("left_1")] = 1e30
+    traj = {"t": np.arange(n) * 0.1, "q": np.tile(robot.q_nominal, (n, 1)), "command": command,
+            "pelvis_z": np.full(n, 1.0)}
+    bundle = SimpleNamespace(handles=SimpleNamespace(robot=robot), layout=layout,
+                             controller=SimpleNamespace(pelvis_z_nominal=1.0))
+    rms = tracking_metrics(bundle, traj, None, settle_s=0.0)
+    gap = layout.high[layout.index("left_1")] - layout.nominal[layout.index("left_1")]
+    n_arm = sum(1 for ch in layout.spec.channels if ch.group == "manip" and ch.joint)
+    assert rms["arms"] == pytest.approx(gap / np.sqrt(n_arm), rel=1e-6)
+    assert rms["head"] == pytest.approx(0.0, abs=1e-9) and rms["pelvis_height"] == pytest.approx(0.0)

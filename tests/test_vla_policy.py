@@ -128,3 +128,66 @@ def test_command_jerk_of_known_streams():
     assert j["jerk_rms"] == pytest.approx(6.0, rel=1e-6) and j["jerk_max"] == pytest.approx(6.0, rel=1e-6)
     assert command_jerk(cubic, [1, 2], dt=0.05)["jerk_rms"] == pytest.approx(0.0, abs=1e-6)
     assert command_jerk(cubic[:3], [0])["jerk_rms"] is None                # too short to tell
+
+
+def test_hand_space_chunk_reaches_its_poses_through_ik():
+    """A hand-space chunk whose joints are off by 0.1 rad but whose gripper poses are right:
+    the commands reaching the controller are joints that put the grippers at those poses."""
+    from controllers.hand_space import HandSpace
+    from haf_drake.robots import controller_model, load_robot_spec
+    from haf_drake.rollout import run_task_episode
+
+    spec = load_robot_spec("talos")
+    hands = HandSpace(controller_model(spec))
+    robot = hands.robot
+    target = np.array([robot.q_nominal[robot.joints[robot.joint_index[c.joint]].idx_q]
+                       if c.joint in robot.joint_index else 0.0 for c in spec.channels])
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        target[hands.arm[side]] = [0.1, 0.3 * sign, 0.0, -1.4, 0.0, 0.1, 0.0]   # hand ahead, elbow bent
+    row = hands.to_hand(target[None])[0]
+    arms = [hands.joint_columns[i] for s in hands.sides for i in hands.arm[s]]
+    row[arms] += 0.1
+
+    class HandChunks(FakeLoaded):
+        kind, meta = "flow", {"arm_space": "hand", "state_dim": 38, "model_kind": "flow"}
+
+        def predict_chunk(self, image, state, instruction):
+            self.last_latency_s = 0.0
+            return np.tile(row, (self.horizon, 1))
+
+    policy = ChunkedVLAPolicy("unused", policy=HandChunks(0.0))
+    run_task_episode("toy_storage", 0, policy, duration=0.2)
+    executed = np.array(policy.executed)
+    assert executed.shape == (4, len(spec.channels)) and policy.episode_stats()["arm_space"] == "hand"
+    reached = hands.to_hand(executed[-1:])[0]
+    for side in hands.sides:
+        a = hands.pose_at[side]
+        assert np.linalg.norm(reached[a:a + 3] - row[a:a + 3]) < 0.003
+    arm_channels = [i for s in hands.sides for i in hands.arm[s]]
+    assert np.abs(executed[-1, arm_channels] - hands.joint_part(row)[arm_channels]).max() > 0.05   # IK moved them
+
+
+def test_checkpoint_trained_on_other_channel_names_is_refused(tmp_path):
+    """A checkpoint records the channel names it was trained on; a reordered state is refused
+    by name before any rollout, the matching order loads."""
+    from haf_drake.observation import proprio_names
+    from haf_drake.robots import controller_model, load_robot_spec
+    from haf_drake.rollout import run_task_episode
+    from policies import checkpoint as ckpt
+    from policies.factory import build_policy
+    from policies.layout import ActionLayout
+    from policies.normalize import compute_stats
+    from policies.synthetic import SyntheticChunkDataset
+
+    spec = load_robot_spec("talos")
+    names = proprio_names(controller_model(spec))
+    layout = ActionLayout(spec.group_slices())
+    stats = compute_stats(SyntheticChunkDataset(layout, 38, horizon=100, size=8))
+    for run, state in (("swapped", names[:12] + [names[13], names[12]] + names[14:]), ("same", names)):
+        model = build_policy("flow", layout, 38, "tiny", horizon=100)
+        model.channel_names = {"state": state, "actions": [c.name for c in spec.channels]}
+        ckpt.save_checkpoint(tmp_path / run / "checkpoints" / "step_00000001", model, stats, "talos", step=1)
+    with pytest.raises(ckpt.CheckpointMismatch, match="state channel 12 differs: trained on 'torso_2_joint'"):
+        run_task_episode("toy_storage", 0, make_policy(f"flow:{tmp_path / 'swapped'}", 0), duration=0.1)
+    assert ckpt.read_meta(tmp_path / "same")["channel_names"]["state"] == names
+    run_task_episode("toy_storage", 0, make_policy(f"flow:{tmp_path / 'same'}", 0), duration=0.1)

@@ -29,7 +29,7 @@ def test_bench_vla_keys_ratios_and_agreement(vla):
     p = vla["params"]
     assert p["prefix"] + p["expert"] == p["flow"]
     assert p["haf"] == p["flow"] + p["haf_extra"] > p["flow"]
-    assert vla["action_dim"] == 25 and vla["state_dim"] == 70 and vla["threads"] == 1
+    assert vla["action_dim"] == 25 and vla["state_dim"] == 38 and vla["threads"] == 1
     assert vla["target"]["met"] == (vla["ratios"]["haf_3x10_over_single_10"] <= 1.6)
 
 
@@ -44,6 +44,6 @@ def test_bench_steer_keys_and_ratios():
     assert set(out["latency_s"]) == {"sac_update", "critic_forward_backward", "invert_single",
                                      "sample_single", "invert_haf_stage3", "sample_haf",
                                      "actor_decision", "steer_features"}
-    assert out["latent_dim"] == 8 * 25 and out["obs_dim"] == 32 + 70
+    assert out["latent_dim"] == 8 * 25 and out["obs_dim"] == 32 + 38
     assert out["sac_updates_per_s"] > 0 and out["critic_forward_backward_per_s"] > 0
     assert len(out["ratios"]) == 5 and all(r > 0 for r in out["ratios"].values())

@@ -1,0 +1,46 @@
+"""Rotation helpers, one home: quaternions to matrices, the yaw of a rotation, planar rotations
+and angle wrapping (thin wrappers over Pinocchio where it has them)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+
+
+def R_from_quat_wxyz(w: float, x: float, y: float, z: float) -> np.ndarray:
+    """Rotation matrix of a quaternion (w, x, y, z), normalised first (Drake's order)."""
+    return pin.Quaternion(float(w), float(x), float(y), float(z)).normalized().toRotationMatrix()
+
+
+def R_from_quat_xyzw(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """Rotation matrix of a quaternion (x, y, z, w), normalised first (Pinocchio's q order)."""
+    return R_from_quat_wxyz(w, x, y, z)
+
+
+def yaw_of(R: np.ndarray) -> float:
+    """Heading of a rotation: the angle of its x axis in the horizontal plane."""
+    return math.atan2(R[1][0], R[0][0])
+
+
+def wrap_angle(a: float) -> float:
+    """`a` in [-pi, pi)."""
+    return float((a + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def mean_angle(a: float, b: float) -> float:
+    """The angle halfway between `a` and `b` on the circle."""
+    return math.atan2(math.sin(a) + math.sin(b), math.cos(a) + math.cos(b))
+
+
+def rot2(yaw: float) -> np.ndarray:
+    """2D rotation by `yaw`."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    """3D rotation by `yaw` about z."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

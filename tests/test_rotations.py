@@ -1,0 +1,24 @@
+"""The rotation helpers against Pinocchio's own conversions and known angles."""
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from controllers.rotations import R_from_quat_wxyz, R_from_quat_xyzw, mean_angle, rot2, rot_z, wrap_angle, yaw_of
+
+
+def test_quaternions_in_both_orders_and_unnormalised():
+    R = pin.rpy.rpyToMatrix(0.2, -0.4, 2.5)
+    x, y, z, w = pin.Quaternion(R).coeffs()
+    assert np.allclose(R_from_quat_xyzw(x, y, z, w), R)
+    assert np.allclose(R_from_quat_wxyz(2 * w, 2 * x, 2 * y, 2 * z), R)      # normalised first
+
+
+def test_yaw_wrap_and_mean():
+    assert yaw_of(pin.rpy.rpyToMatrix(0.1, 0.2, 2.0)) == pytest.approx(2.0)
+    assert yaw_of(rot_z(-3.0)) == pytest.approx(-3.0)
+    assert wrap_angle(3 * math.pi) == pytest.approx(-math.pi) and wrap_angle(-0.5) == pytest.approx(-0.5)
+    assert mean_angle(math.pi - 0.1, -math.pi + 0.1) == pytest.approx(math.pi)   # across the cut
+    assert np.allclose(rot2(0.7), rot_z(0.7)[:2, :2])
