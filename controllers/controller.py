@@ -52,17 +52,18 @@ class ControllerConfig:
     joint_speed_fraction: float = 0.9  # smoothed references move at most this fraction of v_max
     joint_acc_max: float = 10.0       # rad/s^2, acceleration cap of the smoothed joint references
     joint_speed_max: float = 1.5      # rad/s, absolute speed cap of the smoothed joint references
-    move_acc_max: tuple = (0.4, 0.3, 0.5)  # slew rates of vx, vy (m/s^2) and yaw rate (rad/s^2)
+    # Slew rates of vx, vy (m/s^2) and yaw rate (rad/s^2).
+    move_acc_max: list[float] = field(default_factory=lambda: [0.4, 0.3, 0.5])
     weights: QpWeights | None = None
     qp_solver: str = "osqp"           # a name in controllers.qp_solvers.QP_SOLVERS
-    qp_solver_settings: dict = field(default_factory=dict)   # overrides of the solver's defaults
+    qp_solver_settings: dict[str, float | int | bool | str] = field(default_factory=dict)  # solver default overrides
     walking: WalkingConfig | None = None
     # Joint-task weight per command group: the waist carries the upper body (40 kg on Talos),
     # so the QP must not bend it to chase a CoM error the legs can fix.
-    group_weights: dict = field(default_factory=lambda: {"head": 1.0, "waist": 10.0, "manip": 1.0})
+    group_weights: dict[str, float] = field(default_factory=lambda: {"head": 1.0, "waist": 10.0, "manip": 1.0})
     # Slower references for the waist: swinging 40 kg of upper body twists the stance foot.
-    group_speed_max: dict = field(default_factory=lambda: {"waist": 0.8})      # rad/s
-    group_acc_max: dict = field(default_factory=lambda: {"waist": 4.0})        # rad/s^2
+    group_speed_max: dict[str, float] = field(default_factory=lambda: {"waist": 0.8})      # rad/s
+    group_acc_max: dict[str, float] = field(default_factory=lambda: {"waist": 4.0})        # rad/s^2
 
 
 class WholeBodyController:

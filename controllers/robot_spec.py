@@ -6,13 +6,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
+from .strict_yaml import SpecError, check_fields, read_yaml, schema_fields
 
 COMMAND_GROUPS = ("move", "head", "waist", "manip")
-
-
-class SpecError(ValueError):
-    """A robot spec or scenario file is malformed; the message names the field."""
 
 
 @dataclass(frozen=True)
@@ -115,10 +111,19 @@ def _number(value: Any, where: str) -> float:
     return float(value)
 
 
+def file_schema() -> dict:
+    """The keys a robot spec file may hold, at every level: RobotSpec's fields, with `commands:`
+    (per group, a list of channels) in place of `channels`."""
+    top = {k: v for k, v in schema_fields(RobotSpec).items() if k != "channels"}
+    channel = {k: v for k, v in schema_fields(CommandChannel).items() if k != "group"}
+    return {**top, "commands": {group: list[channel] for group in COMMAND_GROUPS}}
+
+
 def parse_spec(data: dict, source: str = "<spec>") -> RobotSpec:
-    """Build a RobotSpec from parsed YAML; raises SpecError naming the bad field."""
+    """Build a RobotSpec from parsed YAML; raises SpecError naming the bad field (an unknown key too)."""
     if not isinstance(data, dict):
         raise SpecError(f"{source}: the file must hold a mapping")
+    check_fields(data, file_schema(), source)
     cam = _require(data, "camera", source)
     feet = _require(data, "feet", source)
     grippers = _require(data, "grippers", source)
@@ -183,9 +188,4 @@ def parse_spec(data: dict, source: str = "<spec>") -> RobotSpec:
 
 
 def load_spec_file(path: str | Path) -> RobotSpec:
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise SpecError(f"{path}: not valid YAML ({err})") from err
-    return parse_spec(data, source=str(path))
+    return parse_spec(read_yaml(path), source=str(path))

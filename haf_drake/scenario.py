@@ -12,7 +12,10 @@ sinusoids on top of the nominal command) and external pushes on a body.
       - {channel: waist.yaw, kind: sine, t: 5.0, until: 9.0, amplitude: 0.3, frequency: 0.2}
     pushes:
       - {t: 2.0, duration: 0.2, force: [50, 0, 0]}          # N, world frame, on the pelvis
-    controller: {qp_solver: daqp}                            # optional; default osqp
+    controller: {qp_solver: daqp, weights: {com_w: 500}}     # optional: ControllerConfig fields
+    plant: {time_step: 0.001}                                # optional: PlantConfig fields
+
+Every key is checked: a misspelled one (`untill`) is refused, naming the file, where and the key.
 """
 
 from __future__ import annotations
@@ -22,14 +25,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from controllers.command import CommandLayout
+from controllers.controller import ControllerConfig
 from controllers.qp_solvers import QP_SOLVERS
-from controllers.robot_spec import SpecError
+from controllers.robot_spec import COMMAND_GROUPS, SpecError
+from controllers.strict_yaml import read_yaml
 
 from .paths import SCENARIOS_DIR
+from .plant import PlantConfig
 from .robots import ROBOTS
+from .typed_yaml import load_typed
 
 SEGMENT_KINDS = ("step", "ramp", "sine")
 
@@ -84,13 +90,74 @@ class Scenario:
     robot: str = "talos"
     duration: float = 5.0
     settle_s: float = 1.0    # tracking is scored from this long after each step or ramp
-    time_step: float = 0.002
     segments: tuple[Segment, ...] = ()
     pushes: tuple[Push, ...] = ()
     random: RandomCommands | None = None
-    qp_solver: str = "osqp"  # `controller: {qp_solver: NAME}`: which QP solver runs the whole-body QP
+    plant: PlantConfig = field(default_factory=PlantConfig)               # `plant:` (time step, contact)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)  # `controller:` (QP solver, weights)
     description: str = ""
     source: str = field(default="", compare=False)
+
+    @property
+    def time_step(self) -> float:
+        return self.plant.time_step
+
+    @property
+    def qp_solver(self) -> str:
+        """Which QP solver runs the whole-body QP (`controller: {qp_solver: NAME}`)."""
+        return self.controller.qp_solver
+
+
+@dataclass
+class SegmentEntry:
+    """One entry of a scenario file's `commands:` (None: not given)."""
+
+    channel: str | None = None
+    kind: str | None = None
+    t: float | None = None
+    value: float | None = None
+    until: float | None = None
+    amplitude: float = 0.0
+    frequency: float = 0.0
+
+
+@dataclass
+class PushEntry:
+    """One entry of a scenario file's `pushes:`."""
+
+    t: float | None = None
+    duration: float | None = None
+    force: list[float] | None = None
+    body: str | None = None
+
+
+@dataclass
+class RandomEntry:
+    """A scenario file's `random:` block (RandomCommands once checked)."""
+
+    start: float = 1.0
+    hold: list[float] = field(default_factory=lambda: [2.0, 5.0])
+    walk_probability: float = 0.7
+    groups: list[str] = field(default_factory=lambda: list(COMMAND_GROUPS))
+    range_scale: float = 1.0
+
+
+@dataclass
+class ScenarioFile:
+    """The layout of a scenario file, loaded with Drake's yaml_load_typed: any other key is refused.
+    `plant:` and `controller:` set PlantConfig and ControllerConfig fields (`controller.weights`:
+    QpWeights), like manipulation's Scenario embeds its plant config."""
+
+    name: str | None = None
+    robot: str = "talos"
+    duration: float = 5.0
+    settle_s: float = 1.0
+    commands: list[SegmentEntry] | None = None
+    pushes: list[PushEntry] | None = None
+    random: RandomEntry | None = None
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    description: str = ""
 
 
 def _finite(value, where: str) -> float:
@@ -99,14 +166,13 @@ def _finite(value, where: str) -> float:
     return float(value)
 
 
-def _num(entry: dict, key: str, where: str, default=None, *, low: float | None = None,
-         above: bool = False, high: float | None = None) -> float:
-    """entry[key] as a finite float, >= low (> low with `above`) and <= high where given."""
-    if key not in entry:
-        if default is None:
-            raise SpecError(f"{where}: missing field '{key}'")
-        return default
-    value = _finite(entry[key], f"{where}.{key}")
+def _num(entry, key: str, where: str, *, low: float | None = None, above: bool = False,
+         high: float | None = None) -> float:
+    """entry.key (None: missing) as a finite float, >= low (> low with `above`) and <= high where given."""
+    value = getattr(entry, key)
+    if value is None:
+        raise SpecError(f"{where}: missing field '{key}'")
+    value = _finite(value, f"{where}.{key}")
     if low is not None and (value <= low if above else value < low):
         raise SpecError(f"{where}.{key}: {value:g} needs to be {'>' if above else '>='} {low:g}")
     if high is not None and value > high:
@@ -123,89 +189,60 @@ def _at(where: str):
         raise SpecError(f"{where}: {err}") from None
 
 
+def _segment(entry: SegmentEntry, where: str) -> Segment:
+    if entry.kind not in SEGMENT_KINDS:
+        raise SpecError(f"{where}.kind: {entry.kind!r} is not one of {SEGMENT_KINDS}")
+    if entry.channel is None or "." not in entry.channel:
+        raise SpecError(f"{where}.channel: expected '<group>.<name>', got {entry.channel!r}")
+    value = 0.0 if entry.kind == "sine" and entry.value is None else _num(entry, "value", where)
+    fields = dict(channel=entry.channel, kind=entry.kind, t=_num(entry, "t", where), value=value,
+                  until=None if entry.until is None else _num(entry, "until", where),
+                  amplitude=_num(entry, "amplitude", where), frequency=_num(entry, "frequency", where))
+    with _at(where):
+        return Segment(**fields)
+
+
+def _push(entry: PushEntry, where: str) -> Push:
+    if entry.force is None or len(entry.force) != 3:
+        raise SpecError(f"{where}.force: expected [fx, fy, fz] in newtons, got {entry.force!r}")
+    fields = dict(t=_num(entry, "t", where), duration=_num(entry, "duration", where),
+                  force=tuple(_finite(f, f"{where}.force") for f in entry.force), body=entry.body)
+    with _at(where):
+        return Push(**fields)
+
+
+def _random(r: RandomEntry, where: str) -> RandomCommands:
+    if not (len(r.hold) == 2 and 0 < _finite(r.hold[0], f"{where}.hold") <= _finite(r.hold[1], f"{where}.hold")):
+        raise SpecError(f"{where}.hold: expected [min_s, max_s] with 0 < min <= max, got {r.hold!r}")
+    if not set(r.groups) <= set(COMMAND_GROUPS):
+        raise SpecError(f"{where}.groups: expected a list of move/head/waist/manip, got {r.groups!r}")
+    return RandomCommands(start=_num(r, "start", where, low=0.0), hold=(r.hold[0], r.hold[1]),
+                          walk_probability=_num(r, "walk_probability", where, low=0.0, high=1.0),
+                          groups=tuple(r.groups), range_scale=_num(r, "range_scale", where, low=0.0))
+
+
 def parse_scenario(data: dict, source: str) -> Scenario:
+    """A Scenario from a scenario file's parsed YAML; a SpecError names the bad field (an unknown
+    key at any depth too) and `source`."""
     if not isinstance(data, dict):
         raise SpecError(f"{source}: a scenario file must hold a mapping")
-    known = {"name", "robot", "duration", "settle_s", "time_step", "commands", "pushes", "random", "controller",
-             "description"}
-    unknown = set(data) - known
-    if unknown:
-        raise SpecError(f"{source}: unknown field(s) {sorted(unknown)}; valid fields: {sorted(known)}")
-    if "name" not in data:
+    f = load_typed(ScenarioFile, data, source)
+    if f.name is None:
         raise SpecError(f"{source}: missing field 'name'")
-    segments = []
-    commands = data.get("commands", []) or []
-    if not isinstance(commands, list):
-        raise SpecError(f"{source}: commands must be a list")
-    for k, entry in enumerate(commands):
-        where = f"{source}: commands[{k}]"
-        if not isinstance(entry, dict):
-            raise SpecError(f"{where}: expected a mapping")
-        kind = entry.get("kind")
-        if kind not in SEGMENT_KINDS:
-            raise SpecError(f"{where}.kind: {kind!r} is not one of {SEGMENT_KINDS}")
-        channel = entry.get("channel")
-        if not isinstance(channel, str) or "." not in channel:
-            raise SpecError(f"{where}.channel: expected '<group>.<name>', got {channel!r}")
-        until = None if "until" not in entry else _num(entry, "until", where)
-        fields = dict(channel=channel, kind=kind, t=_num(entry, "t", where), until=until,
-                      value=_num(entry, "value", where, 0.0 if kind == "sine" else None),
-                      amplitude=_num(entry, "amplitude", where, 0.0),
-                      frequency=_num(entry, "frequency", where, 0.0))
-        with _at(where):
-            segments.append(Segment(**fields))
-    pushes = []
-    for k, entry in enumerate(data.get("pushes", []) or []):
-        where = f"{source}: pushes[{k}]"
-        if not isinstance(entry, dict):
-            raise SpecError(f"{where}: expected a mapping")
-        force = entry.get("force")
-        if not (isinstance(force, list) and len(force) == 3):
-            raise SpecError(f"{where}.force: expected [fx, fy, fz] in newtons, got {force!r}")
-        fields = dict(t=_num(entry, "t", where), duration=_num(entry, "duration", where),
-                      force=tuple(_finite(f, f"{where}.force") for f in force), body=entry.get("body"))
-        with _at(where):
-            pushes.append(Push(**fields))
-    random = None
-    if data.get("random") is not None:
-        r = data["random"]
-        where = f"{source}: random"
-        if not isinstance(r, dict):
-            raise SpecError(f"{where}: expected a mapping")
-        unknown = set(r) - {"start", "hold", "walk_probability", "groups", "range_scale"}
-        if unknown:
-            raise SpecError(f"{where}: unknown field(s) {sorted(unknown)}")
-        hold = r.get("hold", [2.0, 5.0])
-        if not (isinstance(hold, list) and len(hold) == 2
-                and 0 < _finite(hold[0], f"{where}.hold") <= _finite(hold[1], f"{where}.hold")):
-            raise SpecError(f"{where}.hold: expected [min_s, max_s] with 0 < min <= max, got {hold!r}")
-        groups = r.get("groups", ["move", "head", "waist", "manip"])
-        if not isinstance(groups, list) or not set(groups) <= {"move", "head", "waist", "manip"}:
-            raise SpecError(f"{where}.groups: expected a list of move/head/waist/manip, got {groups!r}")
-        random = RandomCommands(start=_num(r, "start", where, 1.0, low=0.0), hold=(float(hold[0]), float(hold[1])),
-                                walk_probability=_num(r, "walk_probability", where, 0.7, low=0.0, high=1.0),
-                                groups=tuple(groups), range_scale=_num(r, "range_scale", where, 1.0, low=0.0))
-    qp_solver = "osqp"
-    if data.get("controller") is not None:
-        c = data["controller"]
-        where = f"{source}: controller"
-        if not isinstance(c, dict):
-            raise SpecError(f"{where}: expected a mapping")
-        unknown = set(c) - {"qp_solver"}
-        if unknown:
-            raise SpecError(f"{where}: unknown field(s) {sorted(unknown)}")
-        qp_solver = str(c.get("qp_solver", "osqp"))
-        if qp_solver not in QP_SOLVERS:
-            raise SpecError(f"{where}.qp_solver: {qp_solver!r} is not one of {', '.join(QP_SOLVERS)}")
-    robot = data.get("robot", "talos")
-    if not isinstance(robot, str) or robot not in ROBOTS:
-        raise SpecError(f"{source}: robot: unknown robot {robot!r}; valid robots: {', '.join(sorted(ROBOTS))}")
+    segments = tuple(_segment(e, f"{source}: commands[{k}]") for k, e in enumerate(f.commands or []))
+    pushes = tuple(_push(e, f"{source}: pushes[{k}]") for k, e in enumerate(f.pushes or []))
+    random = None if f.random is None else _random(f.random, f"{source}: random")
+    if f.controller.qp_solver not in QP_SOLVERS:
+        raise SpecError(f"{source}: controller.qp_solver: {f.controller.qp_solver!r} is not one of "
+                        f"{', '.join(QP_SOLVERS)}")
+    _num(f.plant, "time_step", f"{source}: plant", low=0.0, above=True)
+    if f.robot not in ROBOTS:
+        raise SpecError(f"{source}: robot: unknown robot {f.robot!r}; valid robots: {', '.join(sorted(ROBOTS))}")
     return Scenario(
-        random=random, qp_solver=qp_solver, name=str(data["name"]), robot=robot,
-        duration=_num(data, "duration", source, 5.0, low=0.0, above=True),
-        settle_s=_num(data, "settle_s", source, 1.0, low=0.0),
-        time_step=_num(data, "time_step", source, 0.002, low=0.0, above=True),
-        segments=tuple(segments), pushes=tuple(pushes), description=str(data.get("description", "")),
+        random=random, name=f.name, robot=f.robot,
+        duration=_num(f, "duration", source, low=0.0, above=True),
+        settle_s=_num(f, "settle_s", source, low=0.0),
+        segments=segments, pushes=pushes, plant=f.plant, controller=f.controller, description=f.description,
         source=source,
     )
 
@@ -221,11 +258,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         path = SCENARIOS_DIR / f"{name_or_path}.yaml"
         if not path.exists():
             raise ValueError(f"unknown scenario {name_or_path!r}; valid scenarios: {', '.join(available_scenarios())}")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise SpecError(f"{path}: not valid YAML ({err})") from err
-    return parse_scenario(data, str(path))
+    return parse_scenario(read_yaml(path), str(path))
 
 
 def random_segments(spec: RandomCommands, layout: CommandLayout, duration: float, seed: int) -> list[Segment]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -176,6 +176,23 @@ def simulate(bundle: SimBundle, x0: np.ndarray, duration: float, *, realtime: bo
     return info
 
 
+def build_scenario(scenario: Scenario, *, seed: int = 0, qp_solver: str | None = None,
+                   meshcat: MeshcatSession | None = None) -> SimBundle:
+    """The closed loop of a scenario: its plant and controller settings (`plant:`, `controller:`),
+    its pushes and its command script (in `extras["script"]`); `qp_solver` overrides the scenario's."""
+    scripts: dict = {}
+
+    def make_source(layout):
+        scripts["script"] = CommandScript(scenario, layout, seed)
+        return ScriptedCommandSource(scripts["script"], layout.dim)
+
+    controller_config = replace(scenario.controller, qp_solver=qp_solver or scenario.qp_solver)
+    bundle = build_closed_loop(scenario.robot, make_source, plant_config=scenario.plant, pushes=scenario.pushes,
+                               meshcat=meshcat, controller_config=controller_config)
+    bundle.extras["script"] = scripts["script"]
+    return bundle
+
+
 def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration: float | None = None,
                  seed: int = 0, meshcat: bool = False, record: str | Path | None = None,
                  progress: bool = False, qp_solver: str | None = None) -> tuple[dict, SimBundle]:
@@ -193,16 +210,8 @@ def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration
     if not duration > 0:
         raise ValueError(f"duration {duration:g} s: needs to be > 0")
     session = MeshcatSession(live=meshcat, record=record) if (meshcat or record) else None
-    scripts: dict = {}
-
-    def make_source(layout):
-        scripts["script"] = CommandScript(scenario, layout, seed)
-        return ScriptedCommandSource(scripts["script"], layout.dim)
-
-    solver = qp_solver or scenario.qp_solver
-    bundle = build_closed_loop(robot_name, make_source, plant_config=PlantConfig(time_step=scenario.time_step),
-                               pushes=scenario.pushes, meshcat=session,
-                               controller_config=ControllerConfig(qp_solver=solver))
+    bundle = build_scenario(scenario, seed=seed, qp_solver=qp_solver, meshcat=session)
+    solver, script = bundle.controller.config.qp_solver, bundle.extras["script"]
     x0 = initial_state(bundle.handles, seed)
     info = simulate(bundle, x0, duration, realtime=meshcat, progress=progress)
     bundle.extras.update(context=info.pop("context"), simulator=info.pop("simulator"))
@@ -213,9 +222,9 @@ def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration
         "fell": bool(info["fell"]), "fall_time_s": info.get("fall_time_s"),
         "sim_time_s": info["sim_time_s"], "wall_time_s": info["wall_time_s"], "rtf": info["rtf"],
         "qp": qp_stats(bundle.wbc_system, bundle.controller),
-        "tracking_rms": tracking_metrics(bundle, traj, scripts["script"], scenario.settle_s),
+        "tracking_rms": tracking_metrics(bundle, traj, script, scenario.settle_s),
         "foot_slip_max_m": foot_slip(traj),
-        **locomotion_metrics(bundle, traj, scripts["script"], scenario.settle_s),
+        **locomotion_metrics(bundle, traj, script, scenario.settle_s),
         "command_events": {"nonfinite": bundle.controller.sanitize.nonfinite_events,
                            "clamped": bundle.controller.sanitize.clamp_events},
         "pushes": [{"t": p.t, "duration": p.duration, "force": list(p.force)} for p in scenario.pushes],

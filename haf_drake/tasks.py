@@ -2,7 +2,8 @@
 
 A task file in `models/tasks/` places objects from `models/objects.yaml` (`on:` a fixture's
 surface, `on_inside:` a container's floor) with per-seed ranges, names the target and the
-out-of-distribution change. Scoring follows the paper: three milestones per task, achieved in
+out-of-distribution change; every key is checked (a misspelled `rest_on:` is refused by name, it
+would put the item on the floor). Scoring follows the paper: three milestones per task, achieved in
 order from the simulator state; the normalized score is achieved / 3 x 100.
 """
 
@@ -12,13 +13,14 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-import yaml
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from controllers.robot_spec import SpecError
+from controllers.strict_yaml import read_yaml
 
 from .paths import MODELS_DIR
 from .scene import ObjectModel, get_object
+from .typed_yaml import given, load_typed
 
 TASKS_DIR = MODELS_DIR / "tasks"
 LIFT_HEIGHT = 0.04         # m above the start height that counts as lifted
@@ -59,41 +61,97 @@ class TaskSpec:
         raise KeyError(name)
 
 
-def _item(d: dict, where: str) -> ItemSpec:
+Range = list[float] | float | int       # a value, or [lo, hi] drawn per seed
+
+
+@dataclass
+class PlaceEntry:
+    """Where a task file puts the robot (`robot_start:`) or an item (`pose:`), in its parent's frame."""
+
+    x: Range | None = None
+    y: Range | None = None
+    yaw: Range | None = None
+
+
+@dataclass
+class ItemEntry:
+    """One entry of a task file's `items:` or `ood_items:`."""
+
+    name: str | None = None
+    object: str | None = None
+    pose: PlaceEntry = field(default_factory=PlaceEntry)
+    rests_on: str | None = None       # on that item's surface
+    inside_of: str | None = None      # on that container's floor
+
+
+@dataclass
+class TargetEntry:
+    """A task file's `target:`: the keys its scorer and expert read (each task uses some)."""
+
+    item: str | None = None
+    items: list[str] | None = None
+    into: str | None = None
+    onto: str | None = None
+    at: list[float] | None = None
+    line: str | None = None
+    squat: str | None = None
+
+
+@dataclass
+class TaskFile:
+    """The layout of a task file, loaded with Drake's yaml_load_typed: any other key is refused.
+    `ood:` maps an item name (or `robot_start`) to its [dx, dy] shift."""
+
+    name: str | None = None
+    title: str | None = None
+    duration: float | None = None
+    instructions: list[str] | None = None
+    robot_start: PlaceEntry = field(default_factory=PlaceEntry)
+    items: list[ItemEntry] | None = None
+    target: TargetEntry | None = None
+    ood: dict[str, list[float]] = field(default_factory=dict)
+    ood_items: list[ItemEntry] = field(default_factory=list)
+
+
+def _item(d: ItemEntry, where: str) -> ItemSpec:
     for key in ("name", "object"):
-        if key not in d:
+        if getattr(d, key) is None:
             raise SpecError(f"{where}: missing field `{key}`")
-    get_object(d["object"])  # unknown objects are named with the valid ones
-    return ItemSpec(str(d["name"]), str(d["object"]), dict(d.get("pose", {})), d.get("rests_on"), d.get("inside_of"))
+    get_object(d.object)  # unknown objects are named with the valid ones
+    return ItemSpec(d.name, d.object, given(d.pose), d.rests_on, d.inside_of)
 
 
 @lru_cache(maxsize=None)
 def load_task(name: str) -> TaskSpec:
-    """Read `models/tasks/<name>.yaml`; unknown names list the valid ones."""
+    """Read `models/tasks/<name>.yaml`; unknown names list the valid ones, unknown keys are refused."""
     path = TASKS_DIR / f"{name}.yaml"
     if not path.exists():
         raise SpecError(f"unknown task {name!r}; valid: {', '.join(task_names())}")
     where = path.name
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise SpecError(f"{where}: not valid YAML ({err})") from err
+    data = read_yaml(path, where)
     if not isinstance(data, dict):
         raise SpecError(f"{where}: expected a mapping of task fields")
+    f = load_typed(TaskFile, data, where)
     for key in ("name", "duration", "instructions", "items", "target"):
-        if key not in data:
+        if getattr(f, key) is None:
             raise SpecError(f"{where}: missing field `{key}`")
-    items = tuple(_item(d, f"{where}: items[{k}]") for k, d in enumerate(data["items"]))
+    items = tuple(_item(d, f"{where}: items[{k}]") for k, d in enumerate(f.items))
+    ood_items = tuple(_item(d, f"{where}: ood_items[{k}]") for k, d in enumerate(f.ood_items))
     names = {it.name for it in items}
     for it in items:
         for parent in (it.on, it.on_inside):
             if parent is not None and parent not in names:
                 raise SpecError(f"{where}: item {it.name!r} is placed on unknown item {parent!r}")
+    shiftable = names | {it.name for it in ood_items} | {"robot_start"}
+    for key, shift in f.ood.items():
+        if key not in shiftable:
+            raise SpecError(f"{where}: ood: unknown item {key!r}; valid: {', '.join(sorted(shiftable))}")
+        if len(shift) != 2:
+            raise SpecError(f"{where}: ood.{key}: expected [dx, dy], got {shift!r}")
     return TaskSpec(
-        name=str(data["name"]), title=str(data.get("title", name)), duration=float(data["duration"]),
-        instructions=tuple(data["instructions"]), robot_start=dict(data.get("robot_start", {})), items=items,
-        target=dict(data["target"]), ood=dict(data.get("ood", {})),
-        ood_items=tuple(_item(d, f"{where}: ood_items[{k}]") for k, d in enumerate(data.get("ood_items", []))))
+        name=f.name, title=f.title if f.title is not None else name, duration=f.duration,
+        instructions=tuple(f.instructions), robot_start=given(f.robot_start), items=items,
+        target=given(f.target), ood=f.ood, ood_items=ood_items)
 
 
 def _draw(value, rng: np.random.Generator) -> float:
