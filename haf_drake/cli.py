@@ -242,7 +242,11 @@ def _refuse_hand_space(*vlas: str) -> None:
 
     for vla in vlas:
         run = vla.partition(":")[2] if ":" in vla else vla
-        if Path(run).exists() and ckpt.arm_space(ckpt.read_meta(run)) == "hand":
+        try:
+            space = ckpt.arm_space(ckpt.read_meta(run)) if Path(run).exists() else "joint"
+        except (ckpt.CheckpointError, ValueError):
+            continue                          # a corrupt checkpoint is reported where it is loaded
+        if space == "hand":
             raise ValueError(f"{vla}: a hand-space VLA (train --arm-space hand) cannot be steered yet; its "
                              "offline buffer would need the demonstrations relabelled into hand space")
 
