@@ -105,7 +105,8 @@ class ArmIK:
             J = pin.getFrameJacobian(self.model, self.data, frame, pin.LOCAL_WORLD_ALIGNED)[:, idx_v]
             J[:3] -= _skew(X.rotation @ p_G) @ J[3:]          # point velocity: v + w x offset
             JW = W @ J
-            dq = np.linalg.solve(JW.T @ JW + damping * np.eye(len(idx_v)), JW.T @ (W @ np.concatenate([err_p_vec, err_r_vec])))
+            rhs = JW.T @ (W @ np.concatenate([err_p_vec, err_r_vec]))
+            dq = np.linalg.solve(JW.T @ JW + damping * np.eye(len(idx_v)), rhs)
             q[idx_q] = np.clip(q[idx_q] + np.clip(dq, -0.3, 0.3), lo, hi)
         ok = err_p < 2 * tol_p and err_a < 2 * tol_a
         return IkResult(q[idx_q].copy(), err_p, err_a, ok), q

@@ -101,7 +101,8 @@ class LipmMpc:
         self.P = sp.csc_matrix(np.triu(np.kron(np.eye(2), Ha)))
         self.height = h
 
-    def solve(self, t0: float, x0: np.ndarray, samples: list[SupportSample], v_ref: np.ndarray, height: float) -> MpcPlan:
+    def solve(self, t0: float, x0: np.ndarray, samples: list[SupportSample], v_ref: np.ndarray,
+              height: float) -> MpcPlan:
         """x0: (3, 2) CoM [c, dc, ddc] per axis; samples: N support samples; v_ref: (N, 2) or (2,)."""
         t_start = time.perf_counter()
         N, m = self.N, self.m
@@ -136,7 +137,8 @@ class LipmMpc:
                 self._solver.update(Px=self.P.data)
             self._solver.update(q=q, l=l, u=u, Ax=Ax)
         res = self._solver.solve(raise_error=False)
-        ok = res.info.status in ("solved", "solved inaccurate") and res.x is not None and bool(np.all(np.isfinite(res.x)))
+        ok = (res.info.status in ("solved", "solved inaccurate") and res.x is not None
+              and bool(np.all(np.isfinite(res.x))))
         if ok:
             U = res.x.reshape(2, N).T
         else:

@@ -167,8 +167,10 @@ def parse_spec(data: dict, source: str = "<spec>") -> RobotSpec:
             foot_contact_radius=_number(data.get("foot_contact_radius", 0.005), source + ": foot_contact_radius"),
             hands={k: str(v) for k, v in _require(data, "hands", source).items()},
             grippers={side: Gripper(joint=str(_require(g, "joint", f"{source}: grippers.{side}")),
-                                    open=_number(_require(g, "open", f"{source}: grippers.{side}"), f"{source}: grippers.{side}.open"),
-                                    closed=_number(_require(g, "closed", f"{source}: grippers.{side}"), f"{source}: grippers.{side}.closed"),
+                                    open=_number(_require(g, "open", f"{source}: grippers.{side}"),
+                                                 f"{source}: grippers.{side}.open"),
+                                    closed=_number(_require(g, "closed", f"{source}: grippers.{side}"),
+                                                   f"{source}: grippers.{side}.closed"),
                                     fingers=tuple(g.get("fingers", ())),
                                     frame=str(g.get("frame", "")),
                                     effort=(_number(g["effort"], f"{source}: grippers.{side}.effort")

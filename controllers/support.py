@@ -15,7 +15,8 @@ def sole_corners(step: Footstep, half_size: tuple[float, float]) -> np.ndarray:
     return step.xy + local @ rot2(step.yaw).T
 
 
-def rectangle_halfplanes(step: Footstep, half_size: tuple[float, float], margin: float) -> tuple[np.ndarray, np.ndarray]:
+def rectangle_halfplanes(step: Footstep, half_size: tuple[float, float],
+                         margin: float) -> tuple[np.ndarray, np.ndarray]:
     hx, hy = half_size[0] - margin, half_size[1] - margin
     R = rot2(step.yaw)
     normals = np.array([R[:, 0], -R[:, 0], R[:, 1], -R[:, 1]])
@@ -23,7 +24,8 @@ def rectangle_halfplanes(step: Footstep, half_size: tuple[float, float], margin:
     return normals, b
 
 
-def hull_halfplanes(steps: list[Footstep], half_size: tuple[float, float], margin: float) -> tuple[np.ndarray, np.ndarray]:
+def hull_halfplanes(steps: list[Footstep], half_size: tuple[float, float],
+                    margin: float) -> tuple[np.ndarray, np.ndarray]:
     """Convex hull of several sole rectangles, each edge moved inward by `margin`."""
     points = np.vstack([sole_corners(s, half_size) for s in steps])
     hull = ConvexHull(points)

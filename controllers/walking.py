@@ -84,7 +84,8 @@ class WalkingPlanner:
     # -- measured quantities --------------------------------------------------------------
     def _measured_step(self, side: str) -> tuple[Footstep, float]:
         X = self.robot.frame_pose(self.robot.spec.feet[side].sole_frame)
-        return Footstep(side, float(X.translation[0]), float(X.translation[1]), yaw_of(X.rotation)), float(X.translation[2])
+        step = Footstep(side, float(X.translation[0]), float(X.translation[1]), yaw_of(X.rotation))
+        return step, float(X.translation[2])
 
     def _measured_feet(self) -> None:
         for side in self.sides:

@@ -197,7 +197,7 @@ class WholeBodyQP:
             robot.update(q, v)
         model, data = robot.model, robot.data
         t1 = time.perf_counter()
-        nv, nf = self.nv, len(self.sides)
+        nv = self.nv
         Jt, bt, wt = self._Jt, self._bt, self._wt
 
         # CoM (horizontal), pelvis orientation and height.

@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.geometry import (
-    ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, MakeRenderEngineVtk,
-    RenderCameraCore, RenderEngineVtkParams,
+    ClippingRange,
+    ColorRenderCamera,
+    DepthRange,
+    DepthRenderCamera,
+    MakeRenderEngineVtk,
+    RenderCameraCore,
+    RenderEngineVtkParams,
 )
 from pydrake.math import RigidTransform
 from pydrake.systems.sensors import CameraInfo, RgbdSensor

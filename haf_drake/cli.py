@@ -219,7 +219,8 @@ def cmd_eval(args) -> int:
     result = evaluate_to(args.json, args.policy, args.tasks, args.seeds, ood=args.ood, robot=args.robot,
                          workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
                          steer=args.steer, latency=args.latency, qp_solver=args.qp_solver, execute=args.execute,
-                         duration=args.duration, on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
+                         duration=args.duration,
+                         on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
     rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or [])}
             for t, v in result["tasks"].items()]
     rows.append({"task": "average", "score": result["average_score"]})
@@ -414,15 +415,14 @@ def cmd_probe(args) -> int:
 
 def cmd_train(args) -> int:
     """Train a policy on demonstration datasets (checkpoints, resume, TensorBoard in --out)."""
+    import torch
+
     from policies import checkpoint as ckpt
-    from policies.demo_dataset import DemoDataset
     from policies.factory import build_policy, haf_from_flow
     from policies.layout import ActionLayout
     from policies.train import TrainConfig, held_out_episodes, split_dataset, train
 
     from .robots import load_robot_spec
-
-    import torch
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -653,7 +653,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_executor_args(p)
     p.set_defaults(func=cmd_eval)
 
-    p = sub.add_parser("steer", help="HAF-Steer / DSRL / Noise BC: steer a frozen VLA's noise with SAC in the simulator",
+    p = sub.add_parser("steer",
+                       help="HAF-Steer / DSRL / Noise BC: steer a frozen VLA's noise with SAC in the simulator",
                        description="Build the offline buffer from the task's demonstrations (flow inversion, DCT), "
                                    "behaviour-clone the steering actor, then (haf-steer, dsrl) run online episodes "
                                    "with the whole-body controller in the loop, one RL step per executed chunk, "

@@ -20,7 +20,8 @@ METHOD_TITLES = {"base": "Base model", "dsrl": "DSRL", "noise-bc": "Noise BC", "
 STEERABLE_KINDS = ("flow", "haf")     # the VLAs whose noise can be steered
 DEFAULT_TASKS = ("toy_storage", "basket_transfer")   # the paper's, in its order
 DEFAULT_SEEDS = tuple(range(100, 110))
-LEGACY_RECIPE = {"bc_steps": 2000, "utd": 20, "duration": None, "dart": False, "bc_holdout": 0}   # before it was recorded
+# the recipe of grids written before it was recorded
+LEGACY_RECIPE = {"bc_steps": 2000, "utd": 20, "duration": None, "dart": False, "bc_holdout": 0}
 
 
 @dataclass(frozen=True)
@@ -186,7 +187,8 @@ def _write_merged(out: Path, rows: list[dict], missing: list[str], seeds: list[i
         if old.get("seeds") != seeds or old_recipe != recipe:
             old = {}
         mine = {_slug(r) for r in rows}
-        kept = [r for r in old.get("cells", []) if _slug(r) not in mine and (out / "eval" / f"{_slug(r)}.json").exists()]
+        kept = [r for r in old.get("cells", [])
+                if _slug(r) not in mine and (out / "eval" / f"{_slug(r)}.json").exists()]
         cells = sorted(rows + kept, key=_cell_order)
         done = {_slug(r) for r in cells}
         result = {"seeds": seeds, "recipe": recipe, "online_episodes_planned": recipe["online_episodes"],
@@ -221,7 +223,8 @@ def markdown_table(rows: list[dict]) -> str:
     def same_order(by, fmt, ms=methods) -> str:
         return " / ".join(fmt(by[m]) if m in by else "-" for m in ms)
 
-    online_head = [f"online episodes (falls; jerk RMS), {' / '.join(METHOD_TITLES[m] for m in online)}"] if online else []
+    titles = " / ".join(METHOD_TITLES[m] for m in online)
+    online_head = [f"online episodes (falls; jerk RMS), {titles}"] if online else []
     successes = table(
         [*titles, *online_head, "jerk RMS (rad/s^3), same order as the methods"],
         lambda by: [*(f"{by[m]['success']}/{by[m]['rollouts']}" if m in by else "-" for m in methods),

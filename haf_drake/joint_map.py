@@ -19,8 +19,6 @@ from controllers.model import RobotModel
 from controllers.rotations import R_from_quat_wxyz
 
 
-
-
 class StateMap:
     """Index maps between a Drake plant's state/actuation and a Pinocchio RobotModel."""
 

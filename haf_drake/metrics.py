@@ -151,7 +151,8 @@ def locomotion_metrics(bundle, traj: dict, script: CommandScript | None, settle_
             out["stood_still_s"] = float(t[-1] - planner.stand_since)
             out["final_stand_drift_m"] = float(np.max(np.linalg.norm(Q[still, :2] - Q[first, :2], axis=1)))
             soles = traj["soles"]
-            out["final_feet_moved_m"] = float(np.max(np.linalg.norm(soles[still][:, :, :2] - soles[first][:, :2], axis=-1)))
+            moved = np.linalg.norm(soles[still][:, :, :2] - soles[first][:, :2], axis=-1)
+            out["final_feet_moved_m"] = float(np.max(moved))
     return out
 
 

@@ -14,6 +14,7 @@ from typing import Any
 from policies.bench import steer_timings, vla_latency
 from policies.layout import ActionLayout
 
+
 def robot_shapes(robot: str = "talos") -> tuple[ActionLayout, int]:
     """The robot's command layout and the width of its ``observation.state``."""
     from .observation import proprio_names

@@ -18,13 +18,12 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
 from controllers.command import CommandLayout
+from controllers.controller import ControllerConfig
 
 from .observation import proprioception
 from .oracle import oracle_state
 from .plant import PlantConfig
 from .scene import PlacedObject, add_object, set_start_pose
-from controllers.controller import ControllerConfig
-
 from .sim import SimBundle, build_closed_loop, fall_monitor, initial_state, simulate
 from .tasks import SceneState, Scorer, TaskInstance, load_task, sample_instance
 from .viz import MeshcatSession

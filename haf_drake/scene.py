@@ -14,7 +14,7 @@ import numpy as np
 from pydrake.geometry import Box, Capsule, Cylinder, ProximityProperties, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
-from pydrake.multibody.tree import FixedOffsetFrame, RigidBody, SpatialInertia, UniversalJoint, UnitInertia
+from pydrake.multibody.tree import FixedOffsetFrame, RigidBody, SpatialInertia, UnitInertia, UniversalJoint
 
 from controllers.robot_spec import SpecError
 from controllers.strict_yaml import read_yaml
@@ -190,8 +190,8 @@ def _unit_inertia(part: dict) -> UnitInertia:
     if kind == "sphere":
         return UnitInertia.SolidSphere(part["radius"])
     if kind in ("cylinder", "capsule"):
-        return UnitInertia.SolidCylinder(part["radius"], part["length"] + (2 * part["radius"] if kind == "capsule" else 0),
-                                         [0, 0, 1])
+        length = part["length"] + (2 * part["radius"] if kind == "capsule" else 0)
+        return UnitInertia.SolidCylinder(part["radius"], length, [0, 0, 1])
     raise SpecError(f"unknown part shape {kind!r}")
 
 
@@ -264,7 +264,8 @@ def _add_chain(plant: MultibodyPlant, instance, name: str, chain: dict) -> list:
             # Joint frames at the touching ends: +pitch/2 on the parent, -pitch/2 on the child.
             F = plant.AddFrame(FixedOffsetFrame(f"{name}_{k}_F", bodies[-1].body_frame(),
                                                 RigidTransform(R_LJ, [pitch / 2, 0, 0])))
-            M = plant.AddFrame(FixedOffsetFrame(f"{name}_{k}_M", body.body_frame(), RigidTransform(R_LJ, [-pitch / 2, 0, 0])))
+            X_BM = RigidTransform(R_LJ, [-pitch / 2, 0, 0])
+            M = plant.AddFrame(FixedOffsetFrame(f"{name}_{k}_M", body.body_frame(), X_BM))
             plant.AddJoint(UniversalJoint(f"{name}_joint_{k}", F, M, damping=float(chain.get("damping", 0.002))))
         bodies.append(body)
     return bodies

@@ -313,7 +313,8 @@ class Scorer:
         if k == 1:
             return self._held(s, item, sides) and _over_surface(p, self.inst, table, margin=0.1)
         surface_z = self.inst.surface_pose(table).translation()[2]
-        return (_over_surface(p, self.inst, table) and abs(min(X.translation()[2] for X in s.objects[item]) - surface_z) < 0.03
+        lowest = min(X.translation()[2] for X in s.objects[item])
+        return (_over_surface(p, self.inst, table) and abs(lowest - surface_z) < 0.03
                 and self._released(s, item))
 
     def _box_transfer(self, k: int, s: SceneState) -> bool:

@@ -176,7 +176,8 @@ def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True, variant: str =
         sx, sy, sz = _sole_offset(root, spec, side)
         for k, (cx, cy, _) in enumerate(spec.foot_corners()):
             sphere = ET.Element("sphere", radius=str(r))
-            links[foot.body].append(_collision(f"{side}_sole_corner_{k}", (sx + cx, sy + cy, sz + r), sphere, FOOT_FRICTION))
+            corner = (sx + cx, sy + cy, sz + r)
+            links[foot.body].append(_collision(f"{side}_sole_corner_{k}", corner, sphere, FOOT_FRICTION))
     for side, gripper in spec.grippers.items():
         for finger in gripper.fingers:
             if finger not in links:

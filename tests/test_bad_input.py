@@ -42,8 +42,7 @@ def test_invalid_yaml_and_unknown_channel(tmp_path):
     scenario = parse_scenario({"name": "x", "commands": [{"channel": "head.roll", "kind": "step", "t": 1, "value": 0}]},
                               "x.yaml")
     from controllers.command import CommandLayout
-    from haf_drake.robots import load_robot_spec
-    from haf_drake.robots import controller_model
+    from haf_drake.robots import controller_model, load_robot_spec
 
     spec = load_robot_spec("talos")
     layout = CommandLayout.for_robot(controller_model(spec))

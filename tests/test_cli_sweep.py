@@ -14,11 +14,19 @@ import json
 import numpy as np
 import pytest
 
+# Imported before any tripwire is set: a module importing a patched function by name while the
+# patch is on would keep the tripwire for the rest of the session.
+import haf_drake.episodes  # noqa: F401
+import haf_drake.figure7  # noqa: F401
+import haf_drake.gym_env  # noqa: F401
+import haf_drake.rollout  # noqa: F401
+import haf_drake.steer_loop  # noqa: F401
 from haf_drake import argtypes
 from haf_drake.cli import build_parser, main
 from haf_drake.report import write_json
 
-SUBCOMMANDS = {"sim", "collect", "train", "probe", "export", "dataset", "eval", "steer", "figure7", "demo", "pushes", "bench"}
+SUBCOMMANDS = {"sim", "collect", "train", "probe", "export", "dataset", "eval", "steer", "figure7", "demo", "pushes",
+               "bench"}
 
 TRAIN = ["train", "--policy", "flow", "--data", "{root}/dataset", "--out", "{root}/new_run"]
 STEER = ["steer", "--vla", "{root}/ck_text", "--method", "haf-steer", "--task", "toy_storage",
@@ -361,7 +369,6 @@ def test_spectral_codec_keeps_between_one_and_h_coefficients(k):
 
 
 def test_export_writes_fp16_and_refuses_to_replace_other_folders(tmp_path, capsys):
-    import torch
 
     from haf_drake.robots import load_robot_spec
     from policies import checkpoint as ckpt

@@ -26,7 +26,8 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     assert item["image"].std() > 5                                    # a rendered scene, not a blank
     assert item["state"].shape == (ds.state_dim,) and ds.state_dim == 32 + 6
     assert item["actions"].shape == (100, 25) and item["action_mask"].sum() == 15
-    assert item["instruction"] in ("put the toy in the storage box", "pick up the pink toy and drop it into the box on your right",
+    assert item["instruction"] in ("put the toy in the storage box",
+                                   "pick up the pink toy and drop it into the box on your right",
                                    "tidy the toy away into the storage box")
     ep = ds.episode_arrays(0)
     poses = ep["observation.privileged.object_poses"]                # the pelvis, then the toy

@@ -6,8 +6,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from haf_drake.dataset import (DatasetError, DatasetMismatch, LeRobotWriter, tasks_table,
-                               validate_dataset, write_parquet)
+from haf_drake.dataset import DatasetError, DatasetMismatch, LeRobotWriter, tasks_table, validate_dataset, write_parquet
 from policies.demo_dataset import DemoDataset
 from policies.normalize import compute_stats
 

@@ -64,7 +64,8 @@ def test_relabel_then_inverse_kinematics_reaches_the_poses(hands):
     # Joints off by 0.1 rad each (centimetres at the hand): the IK brings the grasp point back.
     off = h.copy()
     for side in hands.sides:
-        off[:, [hands.joint_columns[i] for i in hands.arm[side]]] += np.random.default_rng(1).normal(0, 0.1, (len(h), 7))
+        columns = [hands.joint_columns[i] for i in hands.arm[side]]
+        off[:, columns] += np.random.default_rng(1).normal(0, 0.1, (len(h), 7))
     before = hands.to_hand(hands.joint_part(off))
     after = hands.to_hand(hands.to_joint(off))
     for side in hands.sides:

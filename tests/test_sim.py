@@ -9,8 +9,7 @@ import pytest
 
 from haf_drake.cli import main
 from haf_drake.scenario import Push, Scenario
-from haf_drake.sim import build_closed_loop, initial_state, simulate
-from haf_drake.sim import run_scenario
+from haf_drake.sim import build_closed_loop, initial_state, run_scenario, simulate
 from haf_drake.sources import ScriptedCommandSource
 
 

@@ -36,7 +36,8 @@ def test_instances_are_seeded(task):
 def test_ood_variants_move_what_the_paper_moves():
     for task, item, shift in (("toy_storage", "storage", 0.30), ("basket_transfer", "table_b", 0.30)):
         spec = load_task(task)
-        d = sample_instance(spec, 0, ood=True).poses[item].translation() - sample_instance(spec, 0).poses[item].translation()
+        d = (sample_instance(spec, 0, ood=True).poses[item].translation()
+             - sample_instance(spec, 0).poses[item].translation())
         assert np.isclose(np.linalg.norm(d), shift)
     assert "chair" in sample_instance(load_task("laundry_loading"), 0, ood=True).poses
     spec = load_task("clothes_retrieval")
@@ -56,7 +57,8 @@ class States:
                 continue
             if model.chain is not None:
                 n, pitch = model.chain["links"], model.chain["length"] + 2 * model.chain["radius"]
-                self.objects[name] = [self.inst.poses[name] @ RigidTransform([(k - (n - 1) / 2) * pitch, 0, model.chain["radius"]])
+                self.objects[name] = [self.inst.poses[name]
+                                      @ RigidTransform([(k - (n - 1) / 2) * pitch, 0, model.chain["radius"]])
                                       for k in range(n)]
             else:
                 self.objects[name] = [self.inst.poses[name]]

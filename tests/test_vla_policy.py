@@ -91,13 +91,13 @@ def test_oracle_checkpoint_reads_the_privileged_target(tmp_path):
     """An oracle-perception checkpoint gets the proprioception plus the target's and goal's
     positions in the heading frame; the rollout says it was an oracle."""
     from haf_drake.oracle import ORACLE_KEY
+    from haf_drake.robots import load_robot_spec
     from haf_drake.rollout import run_task_episode
     from policies import checkpoint as ckpt
     from policies.factory import build_policy
     from policies.layout import ActionLayout
     from policies.normalize import compute_stats
     from policies.synthetic import SyntheticChunkDataset
-    from haf_drake.robots import load_robot_spec
 
     layout = ActionLayout(load_robot_spec("talos").group_slices())
     model = build_policy("flow", layout, 44, "tiny", horizon=100)

@@ -71,8 +71,7 @@ def test_mpc_keeps_the_zmp_inside_support_while_stepping():
 
 def test_out_of_range_and_nan_move_commands_are_clamped_with_a_warning(caplog):
     from controllers.command import CommandLayout, CommandSanitizer
-    from haf_drake.robots import load_robot_spec
-    from haf_drake.robots import controller_model
+    from haf_drake.robots import controller_model, load_robot_spec
 
     spec = load_robot_spec("talos")
     layout = CommandLayout.for_robot(controller_model(spec))

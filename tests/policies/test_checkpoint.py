@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from policy_helpers import STATE_DIM, make_obs, wake_zero_init
 
 from policies import checkpoint as ckpt
 from policies.factory import build_policy
@@ -12,8 +13,6 @@ from policies.layout import ActionLayout
 from policies.normalize import FeatureStats, Normalizer, compute_stats
 from policies.runtime import LoadedPolicy
 from policies.synthetic import SyntheticChunkDataset
-
-from policy_helpers import STATE_DIM, make_obs, wake_zero_init
 
 
 def stats(layout):

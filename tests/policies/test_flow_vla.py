@@ -1,13 +1,12 @@
 """Single-stage flow VLA: losses, prefix cache, determinism."""
 
 import torch
+from policy_helpers import STATE_DIM, make_batch, make_obs, wake_zero_init
 
 from policies.backbone import Backbone
 from policies.configs import FlowVLAConfig
 from policies.flow import euler_integrate, flow_targets, masked_flow_loss, sample_time
 from policies.flow_vla import FlowVLA
-
-from policy_helpers import STATE_DIM, make_batch, make_obs, wake_zero_init
 
 
 def tiny_flow(layout, seed=0, wake=True):

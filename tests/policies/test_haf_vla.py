@@ -2,13 +2,12 @@
 
 import pytest
 import torch
+from policy_helpers import STATE_DIM, make_batch, make_obs, wake_zero_init
 
 from policies.configs import FlowVLAConfig
 from policies.flow import flow_targets
 from policies.flow_vla import FlowVLA
 from policies.haf_vla import HAFVLA
-
-from policy_helpers import STATE_DIM, make_batch, make_obs, wake_zero_init
 
 
 def tiny_haf(layout, variant="full", seed=0):

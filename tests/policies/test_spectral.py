@@ -5,8 +5,15 @@ import pytest
 import scipy.fft
 import torch
 
-from policies.steer.spectral import (DSRLCodec, SpectralCodec, SpectralStats, codec_from_dict,
-                                     dct_truncate, idct_pad, kept_energy_fraction)
+from policies.steer.spectral import (
+    DSRLCodec,
+    SpectralCodec,
+    SpectralStats,
+    codec_from_dict,
+    dct_truncate,
+    idct_pad,
+    kept_energy_fraction,
+)
 
 H, K, D = 100, 8, 25
 

@@ -3,20 +3,24 @@
 import numpy as np
 import pytest
 import torch
+from policy_helpers import STATE_DIM, make_obs
 from torch.utils.data import default_collate
 
 from policies.checkpoint import CheckpointMismatch
 from policies.factory import build_policy
 from policies.steer.inversion import invert_chunks, round_trip, velocity_fn_for
-from policies.steer.sac import (ReplayBuffer, SACConfig, SpectralSAC, episode_transitions,
-                                offline_ratio)
+from policies.steer.sac import ReplayBuffer, SACConfig, SpectralSAC, episode_transitions, offline_ratio
 from policies.steer.spectral import DSRLCodec, SpectralCodec
-from policies.steer.steering import (SteeredPolicy, build_offline_buffer, check_steer_meta,
-                                     feature_dim, steer_features, steer_meta)
+from policies.steer.steering import (
+    SteeredPolicy,
+    build_offline_buffer,
+    check_steer_meta,
+    feature_dim,
+    steer_features,
+    steer_meta,
+)
 from policies.synthetic import SyntheticChunkDataset
 from policies.train import TrainConfig, train
-
-from policy_helpers import STATE_DIM, make_obs
 
 
 @pytest.fixture(scope="module")

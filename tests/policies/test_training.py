@@ -5,12 +5,11 @@ from dataclasses import replace
 
 import pytest
 import torch
+from policy_helpers import STATE_DIM
 
 from policies.factory import build_policy
 from policies.synthetic import SyntheticChunkDataset
 from policies.train import TrainConfig, lr_factor, train
-
-from policy_helpers import STATE_DIM
 
 FAST = TrainConfig(steps=200, batch_size=8, lr=3e-3, warmup_steps=20, log_every=25,
                    val_every=100, checkpoint_every=1000, ema_decay=0.99, progress=False,
