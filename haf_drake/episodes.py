@@ -16,6 +16,7 @@ import numpy as np
 
 from .executor import is_error, run_map
 from .oracle import ORACLE_KEY, ORACLE_NAMES
+from .report import write_jsonl
 
 FPS = 20
 EVAL_SEEDS = range(100, 200)            # held out for evaluation: never collected into a dataset
@@ -134,7 +135,9 @@ def _attempts_path(out: Path) -> Path:
     return out / "meta" / "haf_attempts.jsonl"
 
 
-def _attempted(out: Path) -> dict[int, dict]:
+def _attempted(out: Path, kept: set[int]) -> dict[int, dict]:
+    """The logged attempts by seed, less those logged as kept whose episode never got written
+    (killed between the two writes: that seed runs again)."""
     path = _attempts_path(out)
     if not path.exists():
         return {}
@@ -142,7 +145,8 @@ def _attempted(out: Path) -> dict[int, dict]:
     for line in path.read_text().splitlines():
         if line.strip():
             row = json.loads(line)
-            done[int(row["seed"])] = row
+            if not row.get("kept") or int(row["seed"]) in kept:
+                done[int(row["seed"])] = row
     return done
 
 
@@ -158,8 +162,8 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     `takeover` (a policy name): expert takeover (:mod:`.takeover`): that policy drives until a
     seeded switch time in `switch_window`, the expert finishes; only its segment is kept, and
     only when the whole task succeeds."""
-    from .tasks import load_task
     from .takeover import DEFAULT_WINDOW, switch_time
+    from .tasks import load_task
 
     load_task(task)                                    # unknown task: the valid ones are listed
     window = tuple(switch_window or DEFAULT_WINDOW)
@@ -169,16 +173,15 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     t0 = time.perf_counter()
     out = Path(out)
     writer = _writer(out, task, robot)                 # refuses a folder of another task or robot
-    attempted = _attempted(out)
+    kept = set(writer.finished_seeds())
+    attempted = _attempted(out, kept)
     others = {r.get("takeover") for r in attempted.values()} - {takeover}
     if others:
         raise ValueError(f"{out} holds episodes collected with takeover={others.pop()!r}, not {takeover!r}: "
                          "use another folder")
-    kept = set(writer.finished_seeds())
     skipped = () if allow_eval_seeds else EVAL_SEEDS
     budget = int(np.ceil(episodes * max_attempts_factor))
     seeds = list(itertools.islice((s for s in itertools.count(first_seed) if s not in skipped), budget))
-    _attempts_path(out).parent.mkdir(parents=True, exist_ok=True)
 
     def on_result(_i, r):
         if is_error(r):
@@ -190,7 +193,10 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
         if takeover is not None:
             row.update(takeover=takeover, **{k: r[k] for k in ("switch_t", "taken_over", "milestones_at_switch",
                                                                "takeover_refused")})
-        if (ok or keep_failed) and len(rec["action"]) > 0:
+        row["kept"] = (ok or keep_failed) and len(rec["action"]) > 0
+        attempted[r["seed"]] = row
+        write_jsonl(_attempts_path(out), attempted.values())   # first: the episode's meta row then commits it
+        if row["kept"]:
             writer.add_episode(rec["frames"], rec["state"], rec["action"], r["instruction"], seed=r["seed"],
                                score=r["score"], milestones=r["milestones"], success=ok, fell=r["fell"],
                                ood=r["ood"], extras={"observation.privileged.object_poses": rec["object_poses"],
@@ -199,12 +205,8 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
                                | ({} if takeover is None else
                                   {"takeover": takeover, **{k: r[k] for k in ("switch_t", "milestones_at_switch")}}))
             kept.add(r["seed"])
-        row["kept"] = (ok or keep_failed) and len(rec["action"]) > 0
-        with _attempts_path(out).open("a") as f:
-            f.write(json.dumps(row) + "\n")
-        attempted[r["seed"]] = row
 
-    todo = iter(s for s in seeds if s not in attempted)
+    todo = iter(s for s in seeds if s not in attempted and s not in kept)
     while len(kept) < episodes:
         batch = [RolloutConfig(task, seed, noise=noise, robot=robot, record=True, duration=duration,
                                qp_solver=qp_solver, policy=takeover or "scripted",
@@ -271,8 +273,9 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
 
 def evaluate_to(json_path: str | Path | None, policy: str, tasks: list[str], seeds: list[int], *,
                 on_resume=None, **kw) -> dict:
-    """`evaluate`, keeping each finished rollout in ``JSON.partial.jsonl`` so that an interrupted
-    evaluation resumes where it stopped; writes the result to `json_path` (and drops the partial)."""
+    """`evaluate`, keeping each finished rollout in ``JSON.partial.jsonl`` (rewritten atomically)
+    so that an interrupted evaluation resumes where it stopped; writes the result to `json_path`
+    (and drops the partial)."""
     from .report import write_json
 
     partial = Path(json_path).with_suffix(".partial.jsonl") if json_path else None
@@ -281,13 +284,12 @@ def evaluate_to(json_path: str | Path | None, policy: str, tasks: list[str], see
         finished = [json.loads(line) for line in partial.read_text().splitlines() if line.strip()]
         if on_resume is not None:
             on_resume(len(finished), partial)
+    kept = list(finished)
 
     def keep(_i, r):
         if partial is not None:
-            partial.parent.mkdir(parents=True, exist_ok=True)
-            with partial.open("a") as f:
-                f.write(json.dumps({k: v for k, v in r.items() if k not in ("recording", "expert_events", "traceback")},
-                                   default=float) + "\n")
+            kept.append({k: v for k, v in r.items() if k not in ("recording", "expert_events", "traceback")})
+            write_jsonl(partial, kept)
 
     result = evaluate(policy, tasks, seeds, on_result=keep, finished=finished, **kw)
     write_json(json_path, result, kind="eval")

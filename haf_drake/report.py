@@ -24,17 +24,28 @@ def _clean(obj: Any) -> Any:
 WRITTEN_BY = "written_by"      # the subcommand a result came from: "haf-drake eval"
 
 
+def write_text(path: str | Path, text: str) -> None:
+    """Write `text` to `path` atomically: a temporary file renamed over it, so that a crash
+    leaves the old content or the new, never part of it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f"{path.suffix}.{os.getpid()}.tmp")     # processes sharing OUT never collide
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
 def write_json(path: str | Path | None, data: dict, kind: str | None = None) -> None:
     """Write `data` atomically; `kind` (a subcommand) is stamped first as ``written_by``."""
     if not path:
         return
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if kind is not None:
         data = {WRITTEN_BY: f"haf-drake {kind}", **data}
-    tmp = path.with_suffix(f"{path.suffix}.{os.getpid()}.tmp")     # processes sharing OUT never collide
-    tmp.write_text(json.dumps(_clean(data), indent=2) + "\n")
-    tmp.replace(path)
+    write_text(path, json.dumps(_clean(data), indent=2) + "\n")
+
+
+def write_jsonl(path: str | Path, rows) -> None:
+    """Write `rows` atomically, one JSON object a line (the whole file each time)."""
+    write_text(path, "".join(json.dumps(r, default=float) + "\n" for r in rows))
 
 
 def check_json_target(path: str | Path, kind: str, option: str = "JSON") -> None:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+
 import numpy as np
 
 from .vla_policy import ChunkedVLAPolicy
@@ -56,7 +57,8 @@ class SteeredVLAPolicy(ChunkedVLAPolicy):
 
     def predict(self, obs) -> tuple[np.ndarray, float]:
         t0 = time.perf_counter()
-        out = self.steering.act(self.policy.observation(obs.image, self.model_state(obs), obs.instruction), self.deterministic)
+        out = self.steering.act(self.policy.observation(obs.image, self.model_state(obs), obs.instruction),
+                                self.deterministic)
         chunk = self.policy.to_robot_units(out["actions"])
         self.features.append(out["features"][0].numpy())
         self.latents.append(out["z"][0].numpy())
@@ -206,11 +208,19 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
     from policies import checkpoint as ckpt
     from policies.demo_dataset import DemoDataset
     from policies.steer.sac import ReplayBuffer, SACConfig, SpectralSAC, episode_transitions
-    from policies.steer.steering import (build_offline_buffer, feature_dim, freeze, load_steer_run,
-                                         save_steer_run, steer_meta, vla_fingerprint)
+    from policies.steer.steering import (
+        build_offline_buffer,
+        feature_dim,
+        freeze,
+        load_steer_run,
+        save_steer_run,
+        steer_meta,
+        vla_fingerprint,
+    )
 
     from .dataset import read_json
     from .episodes import success
+    from .report import write_jsonl
     from .rollout import run_task_episode
     from .tasks import load_task
 
@@ -235,6 +245,8 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
                      {**expect, **run_settings(method, utd=utd, seed=seed, refine_iters=refine_iters, k=k, fill=fill)},
                      out)
         state = torch.load(out / STATE_FILE, weights_only=False)
+        if "agent" in state:                # the weights file may be an episode ahead of the state
+            agent.load_state_dict(state["agent"])
         agent.actor_opt.load_state_dict(state["actor_opt"])
         agent.critic_opt.load_state_dict(state["critic_opt"])
         agent.alpha_opt.load_state_dict(state["alpha_opt"])
@@ -275,7 +287,6 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
         online = ReplayBuffer(feature_dim(vla), codec.latent_dim, capacity=ONLINE_CAPACITY)
         done_eps = []
         out.mkdir(parents=True, exist_ok=True)
-        (out / EPISODES_FILE).write_text("")
     meta = {**steer_meta(vla, lp.meta, method, codec), "robot": spec.name, "task": task, "ood": ood,
             "vla_run": str(vla_run), "online_episodes_planned": online_episodes, "bc_steps": bc_steps,
             "refine_iters": refine_iters, "demonstrations": expect["demonstrations"], "bc_holdout": bc_holdout,
@@ -283,16 +294,19 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
             "offline_transitions": len(offline), "bc_loss": bc_loss, "round_trip": round_trip}
 
     def checkpoint():
+        """The state file is the commit point: weights and meta go first (a state always has them),
+        episodes.jsonl after; a resumed run rewrites both from its state."""
         save_steer_run(out, agent, codec, meta)
-        torch.save({"actor_opt": agent.actor_opt.state_dict(), "critic_opt": agent.critic_opt.state_dict(),
+        torch.save({"agent": agent.state_dict(), "actor_opt": agent.actor_opt.state_dict(),
+                    "critic_opt": agent.critic_opt.state_dict(),
                     "alpha_opt": agent.alpha_opt.state_dict(), "critic_target": agent.critic_target.state_dict(),
                     "updates": agent.updates, "rng": agent.rng, "generator": agent.generator.get_state(),
                     "online": _buffer_state(online), "offline": _buffer_state(offline),
                     "episodes_done": done_eps, "bc_loss": bc_loss}, out / (STATE_FILE + ".tmp"))
         (out / (STATE_FILE + ".tmp")).replace(out / STATE_FILE)
+        write_jsonl(out / EPISODES_FILE, done_eps)
 
-    if not resumed:
-        checkpoint()
+    checkpoint()
     writer = _tb_writer(out)
     bar = tqdm(total=online_episodes, initial=len(done_eps), desc=f"steer {method} {task}", disable=not progress)
     try:
@@ -320,8 +334,6 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
                    "wall_time_s": time.perf_counter() - t0, "updates": agent.updates,
                    **pol.episode_stats(), **{f"sac_{k}": v for k, v in sac.items()}}
             done_eps.append(row)
-            with (out / EPISODES_FILE).open("a") as f:
-                f.write(json.dumps(row) + "\n")
             if writer is not None:
                 for key in ("score", "success", "fell", "jerk_rms", *(f"sac_{k}" for k in sac)):
                     if row.get(key) is not None:

@@ -203,7 +203,7 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
     ema = EMA(model, cfg.ema_decay) if cfg.ema_decay > 0 else None
-    step, history = 0, []
+    step, history, window = 0, [], []     # window: the losses since the last logged record
     if not resume:
         shutil.rmtree(out_dir / "best", ignore_errors=True)    # a restart's best is its own
     latest = ckpt.list_checkpoints(out_dir) if resume else []
@@ -218,6 +218,7 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
         if ema is not None and state.get("ema") is not None:
             ema.shadow = state["ema"]
         step, history = int(state["step"]), list(state.get("history", []))
+        window = list(state.get("window", []))
         normalizer = ckpt.load(latest[-1]).normalizer
         torch.set_rng_state(state["torch_rng"])
     if normalizer is None:
@@ -238,7 +239,6 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
     if cfg.progress:
         from tqdm.auto import tqdm
         bar = tqdm(total=cfg.steps, initial=step, desc=f"train {model.kind}", leave=False)
-    window: list[float] = []
     val_loss = float("nan")
     last_path = latest[-1] if latest else None
     best_score, stale = _probe_progress(history)
@@ -248,7 +248,7 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
         weights = ema.shadow if ema is not None else model.state_dict()
         state = {"model": model.state_dict(), "optimizer": opt.state_dict(),
                  "scheduler": sched.state_dict(), "step": at_step,
-                 "ema": ema.shadow if ema is not None else None, "history": history,
+                 "ema": ema.shadow if ema is not None else None, "history": history, "window": window,
                  "torch_rng": torch.get_rng_state()}
         p = ckpt.save_checkpoint(out_dir / "checkpoints" / f"step_{at_step:08d}", model,
                                  normalizer, cfg.robot, at_step, weights, state,

@@ -12,6 +12,7 @@ and robot, refusing one made for another.
 from __future__ import annotations
 
 import hashlib
+import os
 from typing import Any, Iterable, Mapping
 
 import numpy as np
@@ -148,7 +149,8 @@ STEER_META, STEER_WEIGHTS = "steer.json", "agent.safetensors"
 
 def save_steer_run(path, agent: SpectralSAC, codec: SpectralCodec | DSRLCodec,
                    meta: Mapping[str, Any]) -> None:
-    """Write a steering checkpoint: agent weights (safetensors), codec, SAC config, meta."""
+    """Write a steering checkpoint: agent weights (safetensors), codec, SAC config, meta; each
+    file atomically."""
     import dataclasses
     import json
     from pathlib import Path
@@ -157,11 +159,18 @@ def save_steer_run(path, agent: SpectralSAC, codec: SpectralCodec | DSRLCodec,
 
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
-    save_file({k: v.detach().contiguous() for k, v in agent.state_dict().items()},
-              str(path / STEER_WEIGHTS))
+    weights = {k: v.detach().contiguous() for k, v in agent.state_dict().items()}
+    _replace(path / STEER_WEIGHTS, lambda tmp: save_file(weights, str(tmp)))
     doc = {**dict(meta), "codec": codec.to_dict(), "sac_config": dataclasses.asdict(agent.cfg),
            "obs_dim": agent.obs_dim, "act_dim": agent.act_dim}
-    (path / STEER_META).write_text(json.dumps(doc, indent=2))
+    _replace(path / STEER_META, lambda tmp: tmp.write_text(json.dumps(doc, indent=2)))
+
+
+def _replace(path, write) -> None:
+    """`write` a temporary file beside `path`, then rename it over `path` (atomic)."""
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
 
 
 def load_steer_run(path, vla: nn.Module, robot: str | None = None):
