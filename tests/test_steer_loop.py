@@ -99,7 +99,8 @@ def test_bc_early_stops_on_held_out_demonstrations(toys, capsys):
     assert early["best_holdout_loss"] == min(loss for _, loss in early["holdout"])
     assert early["chunk_error"]["chunks"] == 2 and all(early["chunk_error"][k] > 0 for k in ("steered", "base"))
     summary = steer_summary(root / "nbc_es")
-    assert summary["bc_best_step"] == early["best_step"] and summary["bc_holdout_loss"]["end"] == early["holdout"][-1][1]
+    assert summary["bc_best_step"] == early["best_step"]
+    assert summary["bc_holdout_loss"]["end"] == early["holdout"][-1][1]
     args[args.index("--bc-holdout") + 1] = "0"
     assert main(args) == 2
     assert "bc_holdout=1" in capsys.readouterr().err
@@ -139,7 +140,8 @@ def test_steer_run_for_another_vla_or_task_data_is_refused(toys, tmp_path, capsy
                "holds demonstrations of 'toy_storage', not 'basket_transfer'": [
                    "steer", "--vla", str(run), "--method", "noise-bc", "--task", "basket_transfer", "--data",
                    str(data), "--out", str(tmp_path / "x")],
-               "steers a flow or HAF VLA": ["sim", "--task", "toy_storage", "--policy", "scripted", "--steer", str(nbc)]}
+               "steers a flow or HAF VLA": ["sim", "--task", "toy_storage", "--policy", "scripted",
+                                            "--steer", str(nbc)]}
     for message, argv in refused.items():
         assert main(argv) == 2
         assert message in capsys.readouterr().err
@@ -169,7 +171,8 @@ def test_figure7_grid_runs_every_cell_and_resumes(toys, tmp_path, capsys):
     assert steer_meta["ood"] is True
     table = (out / "figure7.md").read_text()
     assert "| Base model | Noise BC | HAF-Steer |" in table and "OOD" in table
-    assert "| HAF-Steer: score; milestones 1/2/3; closest, m |" in table and all(len(c["milestones"]) == 3 for c in cells.values())
+    assert "| HAF-Steer: score; milestones 1/2/3; closest, m |" in table
+    assert all(len(c["milestones"]) == 3 for c in cells.values())
     assert (out / "figure7.png").stat().st_size > 1000
     stamps = {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.json")}
     assert len(stamps) == 6
@@ -196,7 +199,8 @@ def test_figure7_grid_runs_every_cell_and_resumes(toys, tmp_path, capsys):
     assert "demonstrations=" in capsys.readouterr().err and (out / "figure7.json").read_text() == before
     empty = tmp_path / "empty"                                       # nothing finished: the JSON says so
     assert main([*report[:report.index("--out")], "--out", str(empty), "--report"]) == 0
-    assert len(json.loads((empty / "figure7.json").read_text())["missing"]) == 8 and not (empty / "figure7.png").exists()
+    assert len(json.loads((empty / "figure7.json").read_text())["missing"]) == 8
+    assert not (empty / "figure7.png").exists()
     assert main(["figure7", "--vla", f"act:{run}", "--out", str(out)]) == 2
     assert "expected flow:RUN or haf:RUN" in capsys.readouterr().err
 
