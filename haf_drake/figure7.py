@@ -223,8 +223,8 @@ def markdown_table(rows: list[dict]) -> str:
     def same_order(by, fmt, ms=methods) -> str:
         return " / ".join(fmt(by[m]) if m in by else "-" for m in ms)
 
-    titles = " / ".join(METHOD_TITLES[m] for m in online)
-    online_head = [f"online episodes (falls; jerk RMS), {titles}"] if online else []
+    online_titles = " / ".join(METHOD_TITLES[m] for m in online)
+    online_head = [f"online episodes (falls; jerk RMS), {online_titles}"] if online else []
     successes = table(
         [*titles, *online_head, "jerk RMS (rad/s^3), same order as the methods"],
         lambda by: [*(f"{by[m]['success']}/{by[m]['rollouts']}" if m in by else "-" for m in methods),
