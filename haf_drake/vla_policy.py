@@ -15,9 +15,7 @@ import math
 import numpy as np
 
 from .oracle import ORACLE_KEY, ORACLE_NAMES, oracle_state
-from .rollout import Observation, TaskPolicy
-
-COMMAND_PERIOD = 0.05
+from .rollout import COMMAND_PERIOD, Observation, TaskPolicy
 
 
 def parse_latency(text: str | float) -> str | float:
