@@ -439,7 +439,7 @@ def cmd_train(args) -> int:
     layout = ActionLayout(hands.group_slices() if hands else spec.group_slices())
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
                       warmup_steps=min(100, max(1, args.steps // 10)), val_episodes=args.val_episodes,
-                      augment=not args.no_augment,
+                      augment=not args.no_augment, grasp_focus=args.grasp_focus,
                       val_every=max(1, min(200, args.steps // 5)), checkpoint_every=max(1, min(500, args.steps // 2)))
     # Validation holds out whole episodes; the statistics come from the training episodes only.
     train_ds, val_ds = split_dataset(ds, cfg.val_fraction, cfg.seed, cfg.val_episodes)
@@ -469,8 +469,13 @@ def cmd_train(args) -> int:
                               hand_space=hands)
     if hasattr(model, "stage_loss"):
         model.stage_loss = args.haf_stage_loss
+    weights = None
+    if args.grasp_focus != 1.0:
+        from .open_loop import grasp_focus_weights
+
+        weights = grasp_focus_weights(ds, spec, args.grasp_focus, hand_space=hands)
     summary = train(model, train_ds, cfg, args.out, resume=not args.restart, normalizer=normalizer,
-                    val_dataset=val_ds, probe=probe, patience=args.patience)
+                    val_dataset=val_ds, probe=probe, patience=args.patience, item_weights=weights)
     curve = summary.get("history", [])
     summary = {k: v for k, v in summary.items() if k not in ("history", "normalizer")}
     summary["checkpoint"] = str(summary.get("checkpoint"))
@@ -580,6 +585,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hand: each arm's joint targets are learned with its gripper pose relative to the "
                         "pelvis (relabelled by forward kinematics), which the closed loop reaches by inverse "
                         "kinematics from the predicted joints; default: joint")
+    p.add_argument("--grasp-focus", type=t.positive, default=1.0, metavar="W",
+                   help="draw the decisions of the 3 s before and 0.25 s after each gripper switch (the "
+                        "reach, close and release, about 1/6 of the frames) W times as often; default: 1")
     p.add_argument("--no-augment", action="store_true",
                    help="train without image augmentation (random shift, brightness, contrast)")
     p.add_argument("--config", default="tiny", choices=["tiny", "small", "base", "default"],

@@ -247,7 +247,8 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
     for cfg in configs:
         r = done.get((cfg.task, cfg.seed)) or results[cfg]
         if is_error(r):
-            rollouts.append({**asdict(cfg), "error": r["error"], "score": 0.0, "fell": False})
+            rollouts.append({**asdict(cfg), "error": r["error"], "score": 0.0, "fell": False,
+                             **({"ray_node": r["ray_node"]} if "ray_node" in r else {})})
         else:
             r.pop("expert_events", None)
             rollouts.append(r)

@@ -17,9 +17,12 @@ Backends:
   process: `concurrent.futures.ProcessPoolExecutor` with the "spawn" start method (Drake and
            OpenMP are not fork safe), one single-threaded worker per core asked for.
   ray:     Ray tasks (`pip install 'haf-drake[scale]'`); `ray_address=None` starts a local
-           Ray with `num_cpus=workers`, `ray_address="auto"` or "ray://host:10001" attaches
-           to a running cluster. A Ray started here is left running for later calls; call
-           `ray.shutdown()` when done.
+           Ray with `num_cpus=workers`; `ray_address="auto"`, "HEAD_IP:6379" (a `ray start
+           --head` cluster) or "ray://host:10001" attaches to a running cluster. A Ray started
+           here is left running for later calls; call `ray.shutdown()` when done. A dict
+           result (an error dict too) gains ``result["ray_node"] = {"node_id", "node_ip",
+           "pid"}``: the Ray node and worker process it ran on (a key the function already
+           set is left alone).
 
 This module does not import pydrake (workers import what `fn` needs).
 """
@@ -89,9 +92,23 @@ def _call_safely(fn: Callable[[Any], Any], config: Any) -> Any:
         return error_result(exc)
 
 
+RAY_NODE_KEY = "ray_node"
+
+
 def _ray_task(fn: Callable[[Any], Any], config: Any) -> Any:
     limit_threads()
-    return _call_safely(fn, config)
+    result = _call_safely(fn, config)
+    if isinstance(result, dict) and RAY_NODE_KEY not in result:
+        result[RAY_NODE_KEY] = ray_node()
+    return result
+
+
+def ray_node() -> dict:
+    """Where this Ray task runs: ``{"node_id", "node_ip", "pid"}`` (call inside a Ray worker)."""
+    import ray
+
+    return {"node_id": ray.get_runtime_context().get_node_id(),
+            "node_ip": ray.util.get_node_ip_address(), "pid": os.getpid()}
 
 
 def _check_args(backend: str, workers: int) -> None:
@@ -331,7 +348,7 @@ def add_executor_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     group.add_argument(
         "--ray-address",
         default=None,
-        help="Ray cluster to attach to, e.g. auto or ray://head:10001 "
+        help="Ray cluster to attach to, e.g. auto, HEAD_IP:6379 or ray://head:10001 "
         "(default: start a local Ray)",
     )
     return parser

@@ -18,6 +18,36 @@ from controllers.model import RobotModel
 from controllers.robot_spec import RobotSpec
 
 
+def gripper_switches(actions: np.ndarray, spec: RobotSpec) -> list[tuple[int, int, bool]]:
+    """(frame, hand index, closing) of every gripper command switch in a (T, D) joint-command
+    array, in time order; a gripper channel is open above 0.5."""
+    out = []
+    for i, ch in enumerate(spec.channels):
+        if ch.gripper in spec.hands:
+            is_open = actions[:, i] > 0.5
+            for t in np.flatnonzero(is_open[:-1] != is_open[1:]) + 1:
+                out.append((int(t), list(spec.hands).index(ch.gripper), bool(is_open[t - 1])))
+    return sorted(out)
+
+
+def grasp_focus_weights(dataset, spec: RobotSpec, focus: float, *, before: int = 60, after: int = 5,
+                        hand_space=None) -> np.ndarray:
+    """Sampling weight of every dataset item: `focus` for the decisions from `before` frames
+    before to `after` frames after a gripper switch (the reach, the close, the release), 1
+    elsewhere. Their chunks hold the millimetre-precise part of a demonstration, about a
+    sixth of the frames."""
+    w = np.ones(len(dataset))
+    for ep in range(len(dataset.episodes)):
+        a = dataset.episode_arrays(ep)["action"]
+        a = hand_space.joint_part(a) if hand_space is not None else a
+        near = np.zeros(len(a), bool)
+        for t, _, _ in gripper_switches(a, spec):
+            near[max(0, t - before):t + after + 1] = True
+        first = dataset.item_index(ep, 0)
+        w[first:first + len(a)][near] = focus
+    return w
+
+
 class OpenLoopProbe:
     """Args:
         dataset: a `policies.demo_dataset.DemoDataset`.
@@ -49,15 +79,12 @@ class OpenLoopProbe:
     def _grasp_points(self, episodes: list[int]) -> list[tuple[int, int, int, int]]:
         """(episode, decision frame, offset, hand) of each held-out episode's first grasp: the
         decision half a chunk before the expert closes a gripper, scored at the closing frame."""
-        grip = {i: list(self.spec.hands).index(ch.gripper) for i, ch in enumerate(self.spec.channels)
-                if ch.gripper in self.spec.hands}
         out = []
         for ep in episodes:
             a = self.dataset.episode_arrays(ep)["action"]
             if self.hand_space is not None:
                 a = self.hand_space.joint_part(a)
-            closes = [(t, hand) for i, hand in grip.items()
-                      for t in np.flatnonzero((a[:-1, i] > 0.5) & (a[1:, i] <= 0.5)) + 1]
+            closes = [(t, hand) for t, hand, closing in gripper_switches(a, self.spec) if closing]
             if closes:
                 t, hand = min(closes)
                 t0 = max(0, t - self.execute // 2)

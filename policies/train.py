@@ -42,6 +42,7 @@ class TrainConfig:
     val_fraction: float = 0.1         # of the episodes (whole episodes held out), or of the items
     val_episodes: int | None = None   # held-out episodes (overrides val_fraction when the data has episodes)
     augment: bool = True              # random shift, brightness and contrast on training images
+    grasp_focus: float = 1.0          # recorded: the weight of grasp decisions in the passed item_weights
     val_every: int = 200
     val_batches: int = 4
     checkpoint_every: int = 500
@@ -114,6 +115,13 @@ def split_dataset(dataset: Dataset, val_fraction: float, seed: int, val_episodes
     return Subset(dataset, train_items), (Subset(dataset, val_items) if val_items else None)
 
 
+def _subset_weights(item_weights: np.ndarray | None, subset: Dataset) -> np.ndarray | None:
+    """The weights of a subset's items (weights given for the dataset it indexes)."""
+    if item_weights is None:
+        return None
+    return np.asarray(item_weights)[np.asarray(subset.indices)] if isinstance(subset, Subset) else item_weights
+
+
 def held_out_episodes(subset: Subset | None) -> list[int]:
     """Episodes (indices into the dataset's episode list) of a validation subset."""
     if subset is None:
@@ -124,15 +132,23 @@ def held_out_episodes(subset: Subset | None) -> list[int]:
 
 class StepBatchSampler(Sampler):
     """Batch of step s = the first ``batch_size`` of a permutation seeded by (seed, s), so a
-    resumed run sees exactly the batches the uninterrupted run would have seen."""
+    resumed run sees exactly the batches the uninterrupted run would have seen. With
+    ``weights`` (one per item) the batch is drawn without replacement in proportion to them."""
 
-    def __init__(self, n: int, batch_size: int, seed: int, start: int, stop: int):
+    def __init__(self, n: int, batch_size: int, seed: int, start: int, stop: int,
+                 weights: np.ndarray | None = None):
         self.n, self.bs, self.seed, self.start, self.stop = n, min(batch_size, n), seed, start, stop
+        self.weights = None if weights is None else torch.as_tensor(np.asarray(weights, dtype=np.float64))
+        if self.weights is not None and (len(self.weights) != n or not bool(torch.all(self.weights > 0))):
+            raise ValueError(f"sampling weights: need {n} positive values, got {len(self.weights)}")
 
     def __iter__(self) -> Iterator[list[int]]:
         for s in range(self.start, self.stop):
             g = torch.Generator().manual_seed(self.seed * 1_000_003 + s)
-            yield torch.randperm(self.n, generator=g)[: self.bs].tolist()
+            if self.weights is None:
+                yield torch.randperm(self.n, generator=g)[: self.bs].tolist()
+            else:
+                yield torch.multinomial(self.weights, self.bs, replacement=False, generator=g).tolist()
 
     def __len__(self) -> int:
         return max(0, self.stop - self.start)
@@ -181,13 +197,16 @@ def _probe_progress(history: list[dict]) -> tuple[float, int]:
 def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | Path,
           resume: bool = True, normalizer: Normalizer | None = None,
           val_dataset: Dataset | None = None, probe: Callable | None = None,
-          patience: int | None = None) -> dict[str, Any]:
+          patience: int | None = None, item_weights: np.ndarray | None = None) -> dict[str, Any]:
     """Train ``model`` (any policy with ``compute_loss``) and checkpoint into ``out_dir``.
 
     ``probe(model, normalizer) -> dict`` (with a ``score_m`` to minimise, e.g. open-loop errors in
     robot units on held-out episodes) runs on the EMA weights at every validation; the best
     weights so far are kept in ``out_dir/best`` (which loading a run prefers), and with
     ``patience`` training stops after that many validations without improvement.
+
+    ``item_weights`` (one per item of ``dataset``, or of the dataset it is a ``Subset`` of) draws
+    batches in proportion to them, e.g. to oversample the grasps.
 
     Returns a summary dict: step, train_loss (mean of the last log window), val_loss,
     checkpoint (path of the last one), history (list of logged dicts), and with a probe
@@ -230,7 +249,7 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
     batches = iter(DataLoader(train_ds, num_workers=cfg.num_workers,
                               generator=torch.Generator().manual_seed(cfg.seed), batch_sampler=
                               StepBatchSampler(len(train_ds), cfg.batch_size, cfg.seed, step,
-                                               cfg.steps)))
+                                               cfg.steps, _subset_weights(item_weights, train_ds))))
     val_loader = (DataLoader(val_ds, batch_size=cfg.batch_size, shuffle=False,
                              generator=torch.Generator().manual_seed(cfg.seed))
                   if val_ds is not None else None)

@@ -50,7 +50,7 @@ def _check(results, calls):
 
 
 def _strip_pid(results):
-    return [{k: v for k, v in r.items() if k not in ("pid", "traceback")} for r in results]
+    return [{k: v for k, v in r.items() if k not in ("pid", "traceback", "ray_node")} for r in results]
 
 
 def test_serial_and_process_agree_with_a_failing_item():
@@ -117,12 +117,27 @@ def test_ray_matches_serial():
             _selftest_square, configs, backend="ray", workers=2, progress=False,
             on_result=lambda i, r: calls.append(i),
         )
+        node_id = ray.get_runtime_context().get_node_id()
     finally:
         ray.shutdown()
     serial = run_map(_selftest_square, configs, progress=False)
     assert _strip_pid(results) == _strip_pid(serial)
     assert results[2]["error"] == "ValueError: bad config 2"
     assert sorted(calls) == [0, 1, 2, 3]
+    # Each result, the failed one too, says where it ran: the local Ray's one node, a worker.
+    for r in results:
+        assert r["ray_node"]["node_id"] == node_id
+        assert r["ray_node"]["pid"] == r.get("pid", r["ray_node"]["pid"])
+    assert all("ray_node" not in r for r in serial)
+
+
+def test_ray_task_keeps_a_ray_node_key_it_did_not_set(monkeypatch):
+    from haf_drake.executor import _THREAD_ENV_VARS, _ray_task
+
+    for name in _THREAD_ENV_VARS:  # _ray_task limits threads: restored after the test
+        monkeypatch.setenv(name, "2")
+    assert _ray_task(dict, {"ray_node": "mine", "x": 1}) == {"ray_node": "mine", "x": 1}
+    assert _ray_task(int, 3) == 3  # not a dict: returned as is
 
 
 def test_ray_missing_gives_install_hint(monkeypatch):

@@ -8,13 +8,13 @@ import torch
 from controllers.command import CommandLayout
 from haf_drake.dataset import LeRobotWriter
 from haf_drake.observation import proprio_names
-from haf_drake.open_loop import OpenLoopProbe
+from haf_drake.open_loop import OpenLoopProbe, grasp_focus_weights, gripper_switches
 from haf_drake.robots import controller_model, load_robot_spec
 from policies import checkpoint as ckpt
 from policies.demo_dataset import DemoDataset
 from policies.factory import build_policy
 from policies.layout import ActionLayout
-from policies.train import TrainConfig, held_out_episodes, split_dataset, train
+from policies.train import StepBatchSampler, TrainConfig, held_out_episodes, split_dataset, train
 
 
 @pytest.fixture(scope="module")
@@ -106,3 +106,26 @@ def test_training_keeps_the_best_probed_weights_and_stops_on_patience(demos, tal
     assert summary["best_step"] == min(probed, key=lambda h: h["probe_score"])["step"]
     assert ckpt.resolve(tmp_path) == tmp_path / "best"
     assert ckpt.read_meta(tmp_path)["step"] == summary["best_step"]
+
+
+def test_grasp_focus_weights_the_decisions_around_each_gripper_switch(demos, talos):
+    spec, _ = talos
+    a = demos.episode_arrays(0)["action"]
+    assert gripper_switches(a, spec) == [(60, 0, True)]                  # the left hand closes at 60
+    w = grasp_focus_weights(demos, spec, 4.0, before=30, after=5)
+    first = demos.item_index(0, 0)
+    assert np.all(w[first + 30:first + 66] == 4.0)                       # frames 30-65 of episode 0
+    assert w[first + 29] == 1.0 and w[first + 66] == 1.0
+    assert np.all(w[demos.item_index(1, 0):] == 1.0)                     # no switch in episodes 1 and 2
+
+
+def test_weighted_batches_follow_the_weights_and_replay_on_resume():
+    w = np.ones(100)
+    w[:10] = 9.0                                   # the first 10 items hold half of the weight
+    draws = [i for batch in StepBatchSampler(100, 8, 0, 0, 400, w) for i in batch]
+    assert 0.4 < np.mean(np.asarray(draws) < 10) < 0.6
+    assert all(len(set(b)) == len(b) for b in StepBatchSampler(100, 8, 0, 0, 50, w))   # no repeats in a batch
+    resumed = list(StepBatchSampler(100, 8, 0, 200, 210, w))
+    assert resumed == list(StepBatchSampler(100, 8, 0, 0, 210, w))[200:]
+    with pytest.raises(ValueError, match="positive"):
+        StepBatchSampler(100, 8, 0, 0, 1, np.zeros(100))
