@@ -25,6 +25,12 @@ def _robot(p: argparse.ArgumentParser, default: str | None = DEFAULT_ROBOT, show
                    help=f"robot spec name (models/<robot>.yaml: {', '.join(sorted(ROBOTS))}); default: {shown}")
 
 
+def _samples_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--samples", type=t.count, default=1, metavar="K",
+                   help="flow and HAF VLAs: each chunk is the mean of K samples from independent noise (the "
+                        "prefix encoded once); default: 1, a single sample as trained")
+
+
 def _outputs(p: argparse.ArgumentParser, json_help: str | None = "write machine-readable results to PATH") -> None:
     """--json (when `json_help`) and --force."""
     if json_help:
@@ -219,7 +225,7 @@ def cmd_eval(args) -> int:
     result = evaluate_to(args.json, args.policy, args.tasks, args.seeds, ood=args.ood, robot=args.robot,
                          workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
                          steer=args.steer, latency=args.latency, qp_solver=args.qp_solver, execute=args.execute,
-                         duration=args.duration,
+                         duration=args.duration, samples=args.samples,
                          on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
     rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or [])}
             for t, v in result["tasks"].items()]
@@ -402,8 +408,9 @@ def cmd_probe(args) -> int:
     _, val = split_dataset(ds, trained["val_fraction"], seed, val_episodes)
     episodes = held_out_episodes(val)
     probe = OpenLoopProbe(ds, episodes, spec, controller_model(spec), execute=args.execute, seed=seed,
-                          hand_space=hands)
+                          hand_space=hands, samples=args.samples)
     summary = {"checkpoint": str(c.path), "step": c.meta.get("step"), "arm_space": ckpt.arm_space(c.meta),
+               "samples": args.samples,
                "oracle_perception": ORACLE_KEY in features,
                "held_out": [{"root": ds.episodes[e]["root"], "episode_index": ds.episodes[e]["episode_index"]}
                             for e in episodes], **probe(c.model, c.normalizer)}
@@ -622,6 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-episodes", type=t.natural, help="default: the run's")
     p.add_argument("--seed", type=t.seed, help="the split's seed; default: the run's")
     p.add_argument("--execute", type=t.count, default=40, help="commands executed per chunk; default: 40")
+    _samples_arg(p)
     p.add_argument("--cache-gb", type=t.non_negative, default=4.0, help="decoded-video cache; default: 4")
     _outputs(p, "write the metrics to PATH")
     p.set_defaults(func=cmd_probe)
@@ -657,6 +665,7 @@ def build_parser() -> argparse.ArgumentParser:
     _qp_solver_arg(p, "osqp")
     p.add_argument("--execute", type=t.count, default=40,
                    help="VLA policies: commands executed per chunk of H before replanning; default: 40 (the paper)")
+    _samples_arg(p)
     _vla_args(p)
     add_executor_args(p)
     p.set_defaults(func=cmd_eval)

@@ -39,6 +39,7 @@ class RolloutConfig:
     qp_solver: str = "osqp"             # the whole-body QP's solver
     execute: int = 40                   # VLA commands executed per chunk (of H), as the paper
     takeover_at: float | None = None    # expert takeover: `policy` drives until then, the expert after
+    samples: int = 1                    # VLA policies: flow samples averaged into each chunk
 
 
 def check_steer(policy: str, steer: str | None) -> None:
@@ -51,7 +52,7 @@ def check_steer(policy: str, steer: str | None) -> None:
 
 
 def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none",
-                steer: str | None = None, execute: int = 40):
+                steer: str | None = None, execute: int = 40, samples: int = 1):
     """Policy by name: `scripted` (the privileged expert) or `KIND:RUN` (a trained checkpoint
     folder; the kind is checked against the checkpoint's model), optionally steered by the
     agent of a `haf-drake steer` run."""
@@ -73,10 +74,14 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
             if execute != 40:
                 raise ValueError(f"--execute {execute}: a steered policy executes the 40 commands per chunk it "
                                  "was steered with")
+            if samples != 1:
+                raise ValueError(f"--samples {samples}: a steered policy plays the one sample its noise decodes to")
             return load_steered_policy(run, steer, kind=kind, seed=seed, latency=latency)
         from .vla_policy import ChunkedVLAPolicy
 
-        return ChunkedVLAPolicy(run, kind=kind, latency=latency, seed=seed, execute=execute)
+        if samples != 1 and kind == "act":
+            raise ValueError(f"--samples {samples}: an ACT model samples no noise (give 1)")
+        return ChunkedVLAPolicy(run, kind=kind, latency=latency, seed=seed, execute=execute, samples=samples)
     raise ValueError(f"unknown policy {name!r}; valid: {', '.join(POLICY_KINDS)}")
 
 
@@ -85,16 +90,16 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     from .rollout import run_task_episode
 
     if cfg.takeover_at is None:
-        policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute)
+        policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute, cfg.samples)
     else:
         from .takeover import TakeoverPolicy
 
-        learner = make_policy(cfg.policy, cfg.seed, 0.0, cfg.latency, cfg.steer, cfg.execute)
+        learner = make_policy(cfg.policy, cfg.seed, 0.0, cfg.latency, cfg.steer, cfg.execute, cfg.samples)
         policy = TakeoverPolicy(learner, cfg.takeover_at, noise=cfg.noise, seed=cfg.seed)
     result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
                               duration=cfg.duration, record_html=cfg.record_html, qp_solver=cfg.qp_solver)
     out = dict(result.summary, policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency,
-               qp_solver=cfg.qp_solver, execute=cfg.execute,
+               qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples,
                time_limit_s=cfg.duration)
     if hasattr(policy, "episode_stats"):
         out.update(policy.episode_stats())
@@ -229,17 +234,19 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
              workers: int = 1, backend: str = "serial", ray_address: str | None = None, progress: bool = True,
              on_result=None, steer: str | None = None, latency: str | float = "none",
              finished: list[dict] | None = None, duration: float | None = None, qp_solver: str = "osqp",
-             execute: int = 40) -> dict:
+             execute: int = 40, samples: int = 1) -> dict:
     """Score `policy` on each task and seed (the paper's normalized milestone score).
     `finished`: rollouts of an interrupted run of the same evaluation; their seeds are not rerun.
     `duration`: episode time limit (s); default: each task's."""
-    make_policy(policy, 0, steer=steer, execute=execute)   # a bad name, or a steer run for another VLA, fails here
+    # a bad name, or a steer run for another VLA, fails here
+    make_policy(policy, 0, steer=steer, execute=execute, samples=samples)
     configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot, steer=steer, latency=latency,
-                             duration=duration, qp_solver=qp_solver, execute=execute) for t in tasks for s in seeds]
+                             duration=duration, qp_solver=qp_solver, execute=execute, samples=samples)
+               for t in tasks for s in seeds]
     done = {(r["task"], r["seed"]): r for r in finished or [] if "error" not in r and r.get("policy") == policy
             and r.get("ood") == ood and r.get("steer") == steer and r.get("latency", "none") == latency
             and r.get("time_limit_s") == duration and r.get("qp_solver", "osqp") == qp_solver
-            and r.get("execute", 40) == execute}
+            and r.get("execute", 40) == execute and r.get("samples", 1) == samples}
     todo = [c for c in configs if (c.task, c.seed) not in done]
     results = dict(zip(todo, run_map(rollout_worker, todo, backend=backend, workers=workers, ray_address=ray_address,
                                      progress=progress, desc=f"eval {policy}", on_result=on_result)))
@@ -268,6 +275,7 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
                     "jerk_rms": mean_of(r.get("jerk_rms") for r in rs)}
     average = float(np.mean([v["score"] for v in table.values()])) if table else 0.0
     return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "execute": execute,
+            "samples": samples,
             "qp_solver": qp_solver, "tasks": table,
             "average_score": average, "rollouts": rollouts}
 

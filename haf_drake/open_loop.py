@@ -16,6 +16,7 @@ import torch
 
 from controllers.model import RobotModel
 from controllers.robot_spec import RobotSpec
+from policies.runtime import sample_mean
 
 
 def gripper_switches(actions: np.ndarray, spec: RobotSpec) -> list[tuple[int, int, bool]]:
@@ -56,13 +57,15 @@ class OpenLoopProbe:
         execute: commands executed per chunk (decision points every `execute` frames).
         max_points: at most this many decision points (spread over the episodes).
         seed: seed of the sampling noise, the same at every call.
+        samples: flow samples averaged into each chunk (`policies.runtime.sample_mean`).
         hand_space: the `controllers.hand_space.HandSpace` of a hand-space model (its chunks are
             brought to joint commands as the closed loop does, by inverse kinematics).
     """
 
     def __init__(self, dataset, episodes: list[int], spec: RobotSpec, robot: RobotModel, *, execute: int = 40,
-                 max_points: int = 48, seed: int = 0, hand_space=None):
+                 max_points: int = 48, seed: int = 0, hand_space=None, samples: int = 1):
         self.dataset, self.spec, self.robot, self.execute, self.seed = dataset, spec, robot, execute, seed
+        self.samples = samples
         self.hand_space = hand_space
         points = [(ep, t) for ep in episodes for t in range(0, len(dataset.episode_arrays(ep)["action"]), execute)]
         keep = np.linspace(0, len(points) - 1, min(max_points, len(points))).round().astype(int) if points else []
@@ -144,8 +147,7 @@ class OpenLoopProbe:
         obs = {"image": np.stack([it["image"] for it in items]),
                "state": normalizer.normalize("state", np.stack([it["state"] for it in items])),
                "instruction": [it["instruction"] for it in items]}
-        g = torch.Generator().manual_seed(self.seed)
-        out = model.sample_actions(obs) if model.kind == "act" else model.sample_actions(obs, generator=g)
+        out = sample_mean(model, obs, self.samples, torch.Generator().manual_seed(self.seed))
         model.train(was_training)
         pred = normalizer.unnormalize("actions", out).cpu().numpy()[:, :self.execute]
         true = np.stack([it["actions"] for it in items])[:, :self.execute]

@@ -65,9 +65,10 @@ class ChunkedVLAPolicy(TaskPolicy):
     uses_camera = True
 
     def __init__(self, run: str, *, kind: str | None = None, execute: int = 40, latency: str | float = "none",
-                 seed: int = 0, num_steps: int | None = None, policy=None):
+                 seed: int = 0, num_steps: int | None = None, policy=None, samples: int = 1):
         if execute < 1:
             raise ValueError(f"execute must be at least 1 command, got {execute}")
+        self.samples = samples                    # flow samples averaged into each chunk
         self.run, self.kind, self.execute, self.latency = run, kind, execute, parse_latency(latency)
         self.seed, self.num_steps = seed, num_steps
         self.policy = policy                      # a LoadedPolicy; loaded from `run` on reset if None
@@ -97,7 +98,8 @@ class ChunkedVLAPolicy(TaskPolicy):
         if self.policy is None:
             self.policy = LoadedPolicy(self.run, expect_layout=expect,
                                        expect_robot=robot.spec.name, expect_state_dim=len(proprio_names(robot)),
-                                       num_steps=self.num_steps, seed=self.seed, expect_names=names)
+                                       num_steps=self.num_steps, seed=self.seed, expect_names=names,
+                                       samples=self.samples)
         check_fits(self.run, self.policy.kind, self.policy.horizon, self.kind, self.execute)
         features = list(ckpt.state_features(self.policy.meta))
         unknown = [k for k in features[1:] if k != ORACLE_KEY]

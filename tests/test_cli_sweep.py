@@ -139,6 +139,7 @@ CASES = [
     (["eval", "--seeds", "3-1"], ["--seeds", "3-1"]),
     (["eval", "--seeds", "1,1"], ["--seeds", "twice"]),
     ([*EVAL, "--execute", "0"], ["--execute", "'0'"]),
+    ([*EVAL, "--samples", "0"], ["--samples", "'0'"]),
     ([*EVAL, "--latency", "nan"], ["--latency", "nan"]),
     ([*EVAL, "--workers", "0"], ["--workers", "'0'"]),
     ([*EVAL, "--robot", "atlas"], ["--robot", "atlas"]),
@@ -312,8 +313,9 @@ def test_force_writes_over_another_kind(root):
 def test_valid_commands_parse_as_before(root):
     parse = build_parser().parse_args
     a = parse(["train", "--policy", "haf", "--data", "d1", "d2", "--out", "runs/x", "--oracle", "--image-size",
-               "128", "--steps", "5", "--lr", "1e-4", "--threads", "1"])
+               "128", "--steps", "5", "--lr", "1e-4", "--threads", "1", "--grasp-focus", "4"])
     assert (a.oracle, a.image_size, a.steps, a.lr, a.threads, a.data) == (True, 128, 5, 1e-4, 1, ["d1", "d2"])
+    assert a.grasp_focus == 4.0 and parse(["eval", "--samples", "8"]).samples == 8
     a = parse([*COLLECT, "--takeover", "flow:runs/x", "--switch-window", "4-16", "--noise", "0.04"])
     assert (a.takeover, a.switch_window, a.noise, a.episodes) == ("flow:runs/x", (4.0, 16.0), 0.04, 2)
     a = parse(["eval", "--tasks", "toy_storage,basket_transfer", "--seeds", "100-102,7", "--execute", "20",

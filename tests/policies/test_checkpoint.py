@@ -134,3 +134,33 @@ def test_fp16_export_loads_and_predicts_alike(layout, saved, tmp_path):
     a = model.eval().sample_actions(obs, generator=g())
     b = half.sample_actions(obs, generator=g())
     assert torch.allclose(a, b, atol=2e-2) and not torch.equal(a, b)
+
+
+@pytest.mark.parametrize("kind", ["flow", "haf"])
+def test_sample_mean_averages_independent_draws(layout, kind):
+    from policies.runtime import sample_mean
+
+    torch.manual_seed(0)
+    model = build_policy(kind, layout, STATE_DIM, "tiny").eval()
+    wake_zero_init(model)
+    obs = make_obs(2)
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    one = model.sample_actions(obs, generator=g())
+    assert torch.equal(sample_mean(model, obs, 1, g()), one)                  # K = 1: the plain sample
+    gen = g()
+    draws = torch.stack([model.sample_actions(obs, generator=gen) for _ in range(4)])
+    mean = sample_mean(model, obs, 4, g())
+    assert torch.allclose(mean, draws.mean(0), atol=1e-5)
+    assert (draws.std(0) > 1e-4).any()                                          # the draws differ
+    with pytest.raises(ValueError, match="at least 1"):
+        sample_mean(model, obs, 0, g())
+
+
+def test_loaded_policy_samples_refuse_a_given_noise(layout, saved):
+    _, path = saved
+    pol = LoadedPolicy(path, expect_layout=layout, expect_robot="talos", samples=3)
+    obs = make_obs(1)
+    args = (obs["image"][0].numpy(), obs["state"][0].numpy(), obs["instruction"][0])
+    assert np.isfinite(pol.predict_chunk(*args)).all()
+    with pytest.raises(ValueError, match="one sample"):
+        pol.predict_chunk(*args, stage3_noise=torch.zeros(1, 16, layout.dim))
