@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-slow bench notebooks clean-venv
+.PHONY: demo demo-upper-body test test-slow bench notebooks clean-venv
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -12,8 +12,12 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,lang,rl,scale]'
 	touch $(STAMP)
 
+# The learned vision policy finishing Basket Transfer on a held-out seed: out/demo.html (Meshcat replay).
 demo: $(STAMP)
 	$(BIN)/haf-drake demo --json out/demo.json
+
+demo-upper-body: $(STAMP)
+	$(BIN)/haf-drake demo upper_body --record out/demo_upper_body.html --json out/demo_upper_body.json
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -17,6 +17,9 @@ from .report import print_rows, print_table, write_json
 from .robots import DEFAULT_ROBOT, ROBOTS
 
 DEMO_RECORD = "out/demo.html"
+# The learned demo: a committed checkpoint on a held-out seed it finishes (results/eval_*: its rate).
+LEARNED_DEMO = {"policy": "flow:checkpoints/flow_gaze_hand_focus", "task": "basket_transfer", "seed": 103,
+                "samples": 8}
 USER_ERRORS = (ValueError, OSError, RuntimeError)   # a SpecError, CheckpointError, DatasetError, missing file ...
 
 
@@ -79,12 +82,14 @@ def cmd_sim_task(args) -> int:
     from .episodes import RolloutConfig, make_policy, rollout_worker
 
     seeds = args.seeds or [args.seed]
-    make_policy(args.policy, 0, latency=args.latency, steer=args.steer)      # bad input fails before any simulation
+    # bad input fails before any simulation
+    make_policy(args.policy, 0, latency=args.latency, steer=args.steer, samples=args.samples)
     runs = []
     for seed in seeds:
         cfg = RolloutConfig(args.task, seed, ood=args.ood, policy=args.policy, noise=args.noise,
                             robot=args.robot or DEFAULT_ROBOT, duration=args.duration, record_html=args.record,
-                            steer=args.steer, latency=args.latency, qp_solver=args.qp_solver or "osqp")
+                            steer=args.steer, latency=args.latency, qp_solver=args.qp_solver or "osqp",
+                            samples=args.samples)
         runs.append(rollout_worker(cfg))
     if len(runs) == 1:
         r = dict(runs[0])
@@ -101,7 +106,8 @@ def cmd_sim_task(args) -> int:
 
 
 TASK_ONLY = {"--policy": ("policy", "scripted"), "--ood": ("ood", False), "--noise": ("noise", 0.0),
-             "--steer": ("steer", None), "--latency": ("latency", "none")}     # option: (attribute, default)
+             "--steer": ("steer", None), "--latency": ("latency", "none"),
+             "--samples": ("samples", 1)}     # option: (attribute, default)
 
 
 def cmd_sim(args) -> int:
@@ -138,12 +144,28 @@ def cmd_sim(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from .sim import run_scenario
+    if args.which == "upper_body":
+        from .sim import run_scenario
 
-    print("demo: Talos balancing on the whole-body QP while head, waist, arms, grippers move and it squats")
-    results, _ = run_scenario("upper_body", robot=args.robot, seed=args.seed, record=args.record, progress=True)
-    print_table({k: results[k] for k in ("fell", "sim_time_s", "rtf", "qp", "tracking_rms", "foot_slip_max_m")},
-                title="demo results")
+        print("demo: Talos balancing on the whole-body QP while head, waist, arms, grippers move and it squats")
+        results, _ = run_scenario("upper_body", robot=args.robot, seed=args.seed or 0, record=args.record,
+                                  progress=True)
+        print_table({k: results[k] for k in ("fell", "sim_time_s", "rtf", "qp", "tracking_rms", "foot_slip_max_m")},
+                    title="demo results")
+    else:
+        from .episodes import RolloutConfig, rollout_worker
+        from .executor import limit_threads
+
+        d = LEARNED_DEMO
+        print(f"demo: the learned vision policy {d['policy']} (head image, proprioception, instruction; "
+              f"mean of {d['samples']} flow samples per chunk) on {d['task']}")
+        limit_threads()            # one torch thread, as the evaluation's workers: the same rollout
+        seed = d["seed"] if args.seed is None else args.seed
+        results = rollout_worker(RolloutConfig(d["task"], seed, policy=d["policy"], samples=d["samples"],
+                                               robot=args.robot, record_html=args.record))
+        print_table({k: results.get(k) for k in ("task", "seed", "instruction", "score", "milestones", "fell",
+                                                 "duration_s", "closest_grasp_m", "wall_time_s")},
+                    title="demo results")
     _write(args, results)
     print(f"replay: open {Path(args.record).resolve()} in a browser")
     return 0
@@ -305,6 +327,7 @@ def _sac_args(p) -> None:
 
 
 def _vla_args(p) -> None:
+    _samples_arg(p)
     p.add_argument("--steer", metavar="STEER_RUN",
                    help="haf:RUN / flow:RUN: steer the VLA with this `haf-drake steer` run")
     p.add_argument("--latency", default="none", type=t.latency,
@@ -665,7 +688,6 @@ def build_parser() -> argparse.ArgumentParser:
     _qp_solver_arg(p, "osqp")
     p.add_argument("--execute", type=t.count, default=40,
                    help="VLA policies: commands executed per chunk of H before replanning; default: 40 (the paper)")
-    _samples_arg(p)
     _vla_args(p)
     add_executor_args(p)
     p.set_defaults(func=cmd_eval)
@@ -728,9 +750,19 @@ def build_parser() -> argparse.ArgumentParser:
     add_executor_args(p)
     p.set_defaults(func=cmd_figure7)
 
-    p = sub.add_parser("demo", help="the upper-body demo, recorded to a Meshcat replay",
-                       description="Run the upper_body scenario and write a standalone Meshcat replay.")
+    p = sub.add_parser("demo", help="the learned policy on a household task (or the upper-body demo), "
+                                    "recorded to a Meshcat replay",
+                       description="learned (default): the committed vision VLA finishing Basket Transfer on a "
+                                   "held-out seed, in the closed loop with the whole-body controller; "
+                                   "upper_body: the upper_body scenario. Either is written as a standalone "
+                                   "Meshcat replay.")
+    p.add_argument("which", nargs="?", choices=("learned", "upper_body"), default="learned",
+                   help="which demo; default: learned")
     _common(p)
+    p.set_defaults(seed=None)
+    next(a for a in p._actions if a.dest == "seed").help = (
+        f"learned: the task seed (default {LEARNED_DEMO['seed']}, a held-out seed); upper_body: the start-posture "
+        "jitter (default 0)")
     p.add_argument("--record", metavar="HTML", type=t.output_file, default=DEMO_RECORD,
                    help=f"replay path; default: {DEMO_RECORD}")
     p.set_defaults(func=cmd_demo)
