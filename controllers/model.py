@@ -25,7 +25,7 @@ class RobotModel:
     """Pinocchio model of a floating-base humanoid described by a RobotSpec.
 
     Pinocchio conventions: q = [x y z, qx qy qz qw, joints], v = [v_B, w_B, joints] with the
-    base twist expressed in the base frame. Drake's differ; see haf_drake.joint_map.
+    base twist expressed in the base frame. Drake's differ; see haf_drake.sim.joint_map.
     """
 
     def __init__(self, urdf_path: str, spec: RobotSpec):

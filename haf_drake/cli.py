@@ -11,10 +11,10 @@ from pathlib import Path
 
 from controllers.qp_solvers import QP_SOLVERS
 
-from . import argtypes as t
-from .executor import add_executor_args
-from .report import print_rows, print_table, write_json
-from .robots import DEFAULT_ROBOT, ROBOTS
+from .experiments import argtypes as t
+from .experiments.executor import add_executor_args
+from .experiments.report import print_rows, print_table, write_json
+from .sim.robots import DEFAULT_ROBOT, ROBOTS
 
 DEMO_RECORD = "out/demo.html"
 # The learned demo: a committed checkpoint on a held-out seed it finishes (results/eval_*: its rate).
@@ -79,7 +79,8 @@ def _write(args, data: dict) -> None:
 
 
 def cmd_sim_task(args) -> int:
-    from .episodes import RolloutConfig, make_policy, rollout_worker
+    from .agents.registry import make_policy
+    from .experiments.rollouts import RolloutConfig, rollout_worker
 
     seeds = args.seeds or [args.seed]
     # bad input fails before any simulation
@@ -113,7 +114,7 @@ TASK_ONLY = {"--policy": ("policy", "scripted"), "--ood": ("ood", False), "--noi
 def cmd_sim(args) -> int:
     from tqdm import tqdm
 
-    from .sim import run_scenario
+    from .sim.closed_loop import run_scenario
 
     if args.task:
         return cmd_sim_task(args)
@@ -145,7 +146,7 @@ def cmd_sim(args) -> int:
 
 def cmd_demo(args) -> int:
     if args.which == "upper_body":
-        from .sim import run_scenario
+        from .sim.closed_loop import run_scenario
 
         print("demo: Talos balancing on the whole-body QP while head, waist, arms, grippers move and it squats")
         results, _ = run_scenario("upper_body", robot=args.robot, seed=args.seed or 0, record=args.record,
@@ -153,8 +154,8 @@ def cmd_demo(args) -> int:
         print_table({k: results[k] for k in ("fell", "sim_time_s", "rtf", "qp", "tracking_rms", "foot_slip_max_m")},
                     title="demo results")
     else:
-        from .episodes import RolloutConfig, rollout_worker
-        from .executor import limit_threads
+        from .experiments.executor import limit_threads
+        from .experiments.rollouts import RolloutConfig, rollout_worker
 
         d = LEARNED_DEMO
         print(f"demo: the learned vision policy {d['policy']} (head image, proprioception, instruction; "
@@ -174,7 +175,7 @@ def cmd_demo(args) -> int:
 def cmd_pushes(args) -> int:
     from tqdm import tqdm
 
-    from .pushes import largest_push
+    from .experiments.pushes import largest_push
 
     rows = []
     for d in tqdm(args.directions, desc="push directions"):
@@ -187,8 +188,8 @@ def cmd_pushes(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from . import bench
-    from .bench import print_qp, print_sim, print_wbc
+    from .bench import control as bench
+    from .bench.control import print_qp, print_sim, print_wbc
 
     if args.what == "wbc":
         results = bench.bench_wbc(args.robot, ticks=args.ticks, solvers=args.qp_solver, rounds=args.rounds,
@@ -210,12 +211,12 @@ def cmd_bench(args) -> int:
         results = bench.bench_mpc(args.robot, duration=args.duration or 8.0)
         title = "locomotion MPC solve"
     elif args.what == "vla":
-        from .policy_bench import bench_vla
+        from .bench.policy import bench_vla
 
         results = bench_vla(config=args.config, repeats=args.repeats, seed=args.seed)
         title = f"VLA latency per chunk ({args.config})"
     elif args.what == "steer":
-        from .policy_bench import bench_steer
+        from .bench.policy import bench_steer
 
         results = bench_steer(config=args.config, repeats=args.repeats, seed=args.seed)
         title = f"HAF-Steer timings ({args.config})"
@@ -227,8 +228,8 @@ def cmd_bench(args) -> int:
 
 
 def cmd_collect(args) -> int:
-    from .episodes import collect
-    from .executor import resolve_backend
+    from .experiments.collect import collect
+    from .experiments.executor import resolve_backend
 
     summary = collect(args.task, args.episodes, args.out, robot=args.robot, noise=args.noise,
                       keep_failed=args.keep_failed, workers=args.workers, backend=resolve_backend(args),
@@ -241,8 +242,8 @@ def cmd_collect(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from .episodes import evaluate_to
-    from .executor import resolve_backend
+    from .experiments.evaluate import evaluate_to
+    from .experiments.executor import resolve_backend
 
     result = evaluate_to(args.json, args.policy, args.tasks, args.seeds, ood=args.ood, robot=args.robot,
                          workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
@@ -282,7 +283,7 @@ def _refuse_hand_space(*vlas: str) -> None:
 
 def cmd_steer(args) -> int:
     """Train a steering agent on the simulator (resumable)."""
-    from .steer_loop import steer
+    from .experiments.steer_loop import steer
 
     _refuse_hand_space(args.vla)
 
@@ -298,8 +299,8 @@ def cmd_steer(args) -> int:
 
 def cmd_figure7(args) -> int:
     """The paper's Figure 7 grid (resumable)."""
-    from .executor import resolve_backend
-    from .figure7 import DEFAULT_TASKS, METHOD_TITLES, run_figure7
+    from .experiments.executor import resolve_backend
+    from .experiments.figure7 import DEFAULT_TASKS, METHOD_TITLES, run_figure7
 
     tasks = list(DEFAULT_TASKS) if args.tasks is None else args.tasks
     _refuse_hand_space(*args.vla)
@@ -360,8 +361,7 @@ def cmd_dataset(args) -> int:
     import numpy as np
 
     from policies.demo_dataset import DemoDataset
-
-    from .dataset import validate_dataset
+    from policies.lerobot import validate_dataset
 
     rows = []
     for root in args.roots:
@@ -392,8 +392,8 @@ def _training_data(data: list[str], spec, horizon: int, cache_gb: float, oracle:
     hand-space model (else None)."""
     from policies.demo_dataset import DemoDataset
 
-    from .oracle import ORACLE_KEY
-    from .robots import controller_model
+    from .sim.robots import controller_model
+    from .tasks.oracle import ORACLE_KEY
 
     hands = None
     if arm_space == "hand":
@@ -416,9 +416,9 @@ def cmd_probe(args) -> int:
     from policies import checkpoint as ckpt
     from policies.train import TrainConfig, held_out_episodes, split_dataset
 
-    from .open_loop import OpenLoopProbe
-    from .oracle import ORACLE_KEY
-    from .robots import controller_model, load_robot_spec
+    from .experiments.open_loop import OpenLoopProbe
+    from .sim.robots import controller_model, load_robot_spec
+    from .tasks.oracle import ORACLE_KEY
 
     c = ckpt.load(args.checkpoint)
     trained = {**asdict(TrainConfig()), **c.meta.get("extra", {}).get("train_config", {})}
@@ -452,13 +452,13 @@ def cmd_train(args) -> int:
     from policies.layout import ActionLayout
     from policies.train import TrainConfig, held_out_episodes, split_dataset, train
 
-    from .robots import load_robot_spec
+    from .sim.robots import load_robot_spec
 
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)            # a new model's initial weights follow --seed: a rerun trains the same
     spec = load_robot_spec(args.robot)
-    from .robots import controller_model
+    from .sim.robots import controller_model
 
     if args.init:
         meta = ckpt.read_meta(args.init)     # a missing or corrupt --init: refused before the datasets load
@@ -493,7 +493,7 @@ def cmd_train(args) -> int:
     model.channel_names = {"state": ds.state_names, "actions": ds.action_names}
     probe = None
     if val_ds is not None:
-        from .open_loop import OpenLoopProbe
+        from .experiments.open_loop import OpenLoopProbe
 
         probe = OpenLoopProbe(ds, held_out_episodes(val_ds), spec, controller_model(spec), seed=args.seed,
                               hand_space=hands)
@@ -501,7 +501,7 @@ def cmd_train(args) -> int:
         model.stage_loss = args.haf_stage_loss
     weights = None
     if args.grasp_focus != 1.0:
-        from .open_loop import grasp_focus_weights
+        from .experiments.open_loop import grasp_focus_weights
 
         weights = grasp_focus_weights(ds, spec, args.grasp_focus, hand_space=hands)
     summary = train(model, train_ds, cfg, args.out, resume=not args.restart, normalizer=normalizer,
@@ -524,13 +524,13 @@ def cmd_train(args) -> int:
 
 
 def _figure7_methods():
-    from .figure7 import METHODS
+    from .experiments.figure7 import METHODS
 
     return METHODS
 
 
 def _push_directions():
-    from .pushes import DIRECTIONS
+    from .experiments.pushes import DIRECTIONS
 
     return DIRECTIONS
 

@@ -1,6 +1,6 @@
 """Learned policies for haf-drake: flow-matching VLA, HAF-VLA, ACT and HAF-Steer.
 
-Torch + numpy (+ scipy for references) only; never imports pydrake, so models train on a
+Torch + numpy (+ scipy for references; pyarrow + PyAV for datasets) only; never imports pydrake, so models train on a
 machine without Drake. Import submodules directly (``from policies.haf_vla import HAFVLA``);
 this package file stays light on purpose.
 
@@ -17,6 +17,8 @@ Modules:
     checkpoint  save / load run folders, refusing mismatched or corrupt ones.
     runtime     LoadedPolicy: raw-units inference wrapper for the closed loop.
     train       plain training loop (AdamW, warmup+cosine, EMA, validation, resume).
+    lerobot     the LeRobot v3 dataset format: layout, writer (LeRobotWriter), validation.
+    demo_dataset  the torch reader of LeRobot v3 demonstration folders.
     synthetic   tiny synthetic dataset for tests.
     steer       HAF-Steer: DCT spectral space, flow inversion, SAC, DSRL / Noise BC.
 """

@@ -1,4 +1,5 @@
-"""Torch dataset over LeRobot v3 demonstration folders (torch + numpy + pyarrow + PyAV).
+"""Torch dataset over LeRobot v3 demonstration folders (torch + numpy + pyarrow + PyAV); the
+format and its writer are :mod:`policies.lerobot`.
 
 Items follow the training contract of :mod:`policies.synthetic` (consumed by
 :mod:`policies.train`): {"image": uint8 (H,W,3), "state": float32 (S,), "instruction": str,

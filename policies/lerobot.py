@@ -13,6 +13,7 @@ Layout under ``root``::
 temporary names and are renamed, the episode's meta row is written last (it is the commit
 point), then ``info.json``/``stats.json`` are rewritten atomically. Reopening a root deletes
 files no episode row references, so an interrupted run leaves only complete episodes.
+:func:`validate_dataset` checks a root; :class:`policies.demo_dataset.DemoDataset` reads it.
 """
 
 from __future__ import annotations

@@ -5,8 +5,8 @@ import yaml
 
 from controllers.robot_spec import SpecError, load_spec_file
 from haf_drake.cli import main
-from haf_drake.paths import MODELS_DIR
-from haf_drake.scenario import CommandScript, load_scenario, parse_scenario
+from haf_drake.sim.paths import MODELS_DIR
+from haf_drake.sim.scenario import CommandScript, load_scenario, parse_scenario
 
 
 def test_unknown_scenario_lists_the_valid_ones(capsys):
@@ -42,7 +42,7 @@ def test_invalid_yaml_and_unknown_channel(tmp_path):
     scenario = parse_scenario({"name": "x", "commands": [{"channel": "head.roll", "kind": "step", "t": 1, "value": 0}]},
                               "x.yaml")
     from controllers.command import CommandLayout
-    from haf_drake.robots import controller_model, load_robot_spec
+    from haf_drake.sim.robots import controller_model, load_robot_spec
 
     spec = load_robot_spec("talos")
     layout = CommandLayout.for_robot(controller_model(spec))
@@ -75,7 +75,7 @@ def test_cli_unknown_task_lists_valid(capsys):
 
 
 def test_malformed_task_file_names_the_field(tmp_path, monkeypatch):
-    import haf_drake.tasks as tasks
+    import haf_drake.tasks.specs as tasks
 
     (tmp_path / "broken.yaml").write_text("name: broken\nduration: 5\ninstructions: [x]\ntarget: {}\n")
     monkeypatch.setattr(tasks, "TASKS_DIR", tmp_path)

@@ -16,14 +16,15 @@ import pytest
 
 # Imported before any tripwire is set: a module importing a patched function by name while the
 # patch is on would keep the tripwire for the rest of the session.
-import haf_drake.episodes  # noqa: F401
-import haf_drake.figure7  # noqa: F401
-import haf_drake.gym_env  # noqa: F401
-import haf_drake.rollout  # noqa: F401
-import haf_drake.steer_loop  # noqa: F401
-from haf_drake import argtypes
+import haf_drake.experiments.collect  # noqa: F401
+import haf_drake.experiments.evaluate  # noqa: F401
+import haf_drake.experiments.figure7  # noqa: F401
+import haf_drake.experiments.steer_loop  # noqa: F401
+import haf_drake.tasks.gym_env  # noqa: F401
+import haf_drake.tasks.rollout  # noqa: F401
 from haf_drake.cli import build_parser, main
-from haf_drake.report import write_json
+from haf_drake.experiments import argtypes
+from haf_drake.experiments.report import write_json
 
 SUBCOMMANDS = {"sim", "collect", "train", "probe", "export", "dataset", "eval", "steer", "figure7", "demo", "pushes",
                "bench"}
@@ -263,10 +264,11 @@ def no_work(monkeypatch):
     def tripwire(*_a, **_k):
         raise AssertionError("work started before the bad input was refused")
 
-    for target in ("haf_drake.sim.build_closed_loop", "haf_drake.rollout.run_task_episode",
-                   "haf_drake.episodes.run_map", "policies.train.train", "haf_drake.figure7.run_cell",
-                   "policies.steer.steering.build_offline_buffer", "haf_drake.bench.bench_wbc",
-                   "haf_drake.bench.bench_sim", "haf_drake.bench.bench_mpc"):
+    for target in ("haf_drake.sim.closed_loop.build_closed_loop", "haf_drake.tasks.rollout.run_task_episode",
+                   "haf_drake.experiments.collect.run_map", "haf_drake.experiments.evaluate.run_map",
+                   "policies.train.train", "haf_drake.experiments.figure7.run_cell",
+                   "policies.steer.steering.build_offline_buffer", "haf_drake.bench.control.bench_wbc",
+                   "haf_drake.bench.control.bench_sim", "haf_drake.bench.control.bench_mpc"):
         monkeypatch.setattr(target, tripwire)
 
 
@@ -330,8 +332,8 @@ def test_valid_commands_parse_as_before(root):
 
 
 def test_scenario_robot_is_never_overridden(no_work):
-    from haf_drake.scenario import Scenario
-    from haf_drake.sim import run_scenario
+    from haf_drake.sim.closed_loop import run_scenario
+    from haf_drake.sim.scenario import Scenario
 
     with pytest.raises(ValueError, match="written for robot 'g1', not 'talos'"):
         run_scenario(Scenario(name="x", robot="g1"), robot="talos")
@@ -341,7 +343,7 @@ def test_scenario_robot_is_never_overridden(no_work):
 
 def test_segments_and_pushes_refuse_meaningless_times():
     from controllers.robot_spec import SpecError
-    from haf_drake.scenario import Push, Segment
+    from haf_drake.sim.scenario import Push, Segment
 
     with pytest.raises(SpecError, match="until"):
         Segment("head.pan", "ramp", t=2.0, until=1.0)
@@ -352,7 +354,7 @@ def test_segments_and_pushes_refuse_meaningless_times():
 @pytest.mark.parametrize("shape", [(1, 25), (5, 5), (25, 1), ()])
 def test_a_command_of_another_shape_is_refused_not_flattened(shape):
     from controllers.command import CommandLayout, CommandSanitizer
-    from haf_drake.robots import load_robot_spec
+    from haf_drake.sim.robots import load_robot_spec
 
     spec = load_robot_spec("talos")
     layout = CommandLayout.from_spec(spec, {c.joint: (-3.0, 3.0) for c in spec.channels if c.joint})
@@ -372,7 +374,7 @@ def test_spectral_codec_keeps_between_one_and_h_coefficients(k):
 
 def test_export_writes_fp16_and_refuses_to_replace_other_folders(tmp_path, capsys):
 
-    from haf_drake.robots import load_robot_spec
+    from haf_drake.sim.robots import load_robot_spec
     from policies import checkpoint as ckpt
     from policies.factory import build_policy
     from policies.layout import ActionLayout

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from haf_drake.dataset import DatasetMismatch, validate_dataset
-from haf_drake.episodes import collect
+from haf_drake.experiments.collect import collect
 from policies.demo_dataset import DemoDataset
+from policies.lerobot import DatasetMismatch, validate_dataset
 
 
 def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
@@ -123,7 +123,7 @@ def test_evaluation_resumes_from_finished_rollouts(tmp_path):
 
 
 def test_collection_skips_the_evaluation_seeds(tmp_path):
-    from haf_drake.episodes import EVAL_SEEDS
+    from haf_drake.experiments.collect import EVAL_SEEDS
 
     out = tmp_path / "near_eval"
     summary = collect("toy_storage", 2, out, keep_failed=True, duration=0.3, progress=False, first_seed=99)

@@ -245,7 +245,7 @@ def _check_collect(cwd: Path, ref: Path) -> None:
     """The same episodes (seeds 0-2 once each, data and meta rows), attempts and summary."""
     import pyarrow.parquet as pq
 
-    from haf_drake.dataset import validate_dataset
+    from policies.lerobot import validate_dataset
 
     assert validate_dataset(cwd / "data")["episodes"] == 3
     meta, ref_meta = ([pq.read_table(p).to_pylist()[0] for p in sorted(root.glob("data/meta/episodes/*/*.parquet"))]

@@ -1,4 +1,4 @@
-"""LeRobot v3 writer (haf_drake.dataset) and torch reader (policies.demo_dataset)."""
+"""LeRobot v3 writer (policies.lerobot) and torch reader (policies.demo_dataset)."""
 
 import json
 
@@ -6,8 +6,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from haf_drake.dataset import DatasetError, DatasetMismatch, LeRobotWriter, tasks_table, validate_dataset, write_parquet
 from policies.demo_dataset import DemoDataset
+from policies.lerobot import DatasetError, DatasetMismatch, LeRobotWriter, tasks_table, validate_dataset, write_parquet
 from policies.normalize import compute_stats
 
 FPS, H, W = 20, 64, 64

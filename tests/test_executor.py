@@ -1,7 +1,7 @@
 """The rollout executor: same ordered results on every backend, per-item failures, Ctrl-C.
 
 Kept light (2 workers, a handful of items): the machine is shared with Drake simulations.
-The toy functions live in `haf_drake.executor` so spawned and Ray workers can import them.
+The toy functions live in `haf_drake.experiments.executor` so spawned and Ray workers can import them.
 """
 
 import argparse
@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from haf_drake.executor import (
+from haf_drake.experiments.executor import (
     BACKENDS,
     _selftest_square,
     _selftest_threads,
@@ -132,7 +132,7 @@ def test_ray_matches_serial():
 
 
 def test_ray_task_keeps_a_ray_node_key_it_did_not_set(monkeypatch):
-    from haf_drake.executor import _THREAD_ENV_VARS, _ray_task
+    from haf_drake.experiments.executor import _THREAD_ENV_VARS, _ray_task
 
     for name in _THREAD_ENV_VARS:  # _ray_task limits threads: restored after the test
         monkeypatch.setenv(name, "2")
@@ -187,5 +187,5 @@ def test_executor_args():
 
 
 def test_no_pydrake_at_import():
-    code = "import sys, haf_drake.executor; assert 'pydrake' not in sys.modules"
+    code = "import sys, haf_drake.experiments.executor; assert 'pydrake' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -17,8 +17,8 @@ import pytest
 from pydrake.geometry import PerceptionProperties, RenderLabel, Role
 from pydrake.systems.sensors import CameraInfo
 
-from haf_drake.experts import ScriptedExpert
-from haf_drake.rollout import run_task_episode
+from haf_drake.agents.experts import ScriptedExpert
+from haf_drake.tasks.rollout import run_task_episode
 
 SAMPLE_EVERY = 0.25          # s
 WINDOW = 2.0                 # s of walking before the stop, then the stop itself

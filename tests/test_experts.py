@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import pytest
 
-from haf_drake.experts import ScriptedExpert
-from haf_drake.rollout import run_task_episode
-from haf_drake.tasks import task_names
+from haf_drake.agents.experts import ScriptedExpert
+from haf_drake.tasks.rollout import run_task_episode
+from haf_drake.tasks.specs import task_names
 
 # Simulated seconds by which seed 0 reaches its first milestone (observed + about 4 s).
 FIRST_MILESTONE_BY = {"box_transfer": 17.0, "basket_transfer": 17.0, "toy_storage": 19.0, "table_tidy": 18.0,

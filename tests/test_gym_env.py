@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import haf_drake.gym_env  # noqa: F401  (registers HafDrake-v0)
+import haf_drake.tasks.gym_env  # noqa: F401  (registers HafDrake-v0)
 from controllers.robot_spec import SpecError
-from haf_drake.observation import proprio_names
-from haf_drake.tasks import load_task, sample_instance, task_names
+from haf_drake.tasks.observation import proprio_names
+from haf_drake.tasks.specs import load_task, sample_instance, task_names
 
 # What check_env says of any unbounded or unnormalized Box: advice, not a failure.
 ADVISORY = ("infinity", "we recommend using a symmetric and normalized space")

@@ -11,7 +11,7 @@ from controllers.hand_space import HandSpace, rotation_from_6d
 
 @pytest.fixture(scope="module")
 def hands():
-    from haf_drake.robots import controller_model, load_robot_spec
+    from haf_drake.sim.robots import controller_model, load_robot_spec
 
     return HandSpace(controller_model(load_robot_spec("talos")))
 
@@ -89,8 +89,8 @@ def test_unreachable_pose_keeps_the_predicted_joints(hands):
 def test_dataset_relabels_actions(tmp_path):
     """A DemoDataset with the hand-space map gives 43-channel chunks whose joint part is the
     recorded command."""
-    from haf_drake.episodes import collect
-    from haf_drake.robots import controller_model, load_robot_spec
+    from haf_drake.experiments.collect import collect
+    from haf_drake.sim.robots import controller_model, load_robot_spec
     from policies.demo_dataset import DemoDataset
 
     out = tmp_path / "ds"

@@ -5,8 +5,8 @@ import pinocchio as pin
 import pytest
 from pydrake.systems.framework import DiagramBuilder
 
-from haf_drake.plant import add_robot_plant
-from haf_drake.robots import load_robot_spec
+from haf_drake.sim.plant import add_robot_plant
+from haf_drake.sim.robots import load_robot_spec
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +81,7 @@ def test_dynamics_and_frames_agree(handles):
 
 def test_urdf_cache_key_reads_the_whole_source(tmp_path):
     """Two URDFs that differ only past their first kilobytes get different prepared files."""
-    from haf_drake.urdf_prep import cache_key
+    from haf_drake.sim.urdf_prep import cache_key
 
     spec = load_robot_spec("talos")
     head = "<robot name='r'>" + " " * 10_000

@@ -6,14 +6,14 @@ import pytest
 import torch
 
 from controllers.command import CommandLayout
-from haf_drake.dataset import LeRobotWriter
-from haf_drake.observation import proprio_names
-from haf_drake.open_loop import OpenLoopProbe, grasp_focus_weights, gripper_switches
-from haf_drake.robots import controller_model, load_robot_spec
+from haf_drake.experiments.open_loop import OpenLoopProbe, grasp_focus_weights, gripper_switches
+from haf_drake.sim.robots import controller_model, load_robot_spec
+from haf_drake.tasks.observation import proprio_names
 from policies import checkpoint as ckpt
 from policies.demo_dataset import DemoDataset
 from policies.factory import build_policy
 from policies.layout import ActionLayout
+from policies.lerobot import LeRobotWriter
 from policies.train import StepBatchSampler, TrainConfig, held_out_episodes, split_dataset, train
 
 

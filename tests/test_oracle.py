@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from haf_drake.oracle import goal_W, oracle_state, target_item
-from haf_drake.tasks import SceneState, load_task, sample_instance
+from haf_drake.tasks.oracle import goal_W, oracle_state, target_item
+from haf_drake.tasks.specs import SceneState, load_task, sample_instance
 
 
 def _scene(inst, pelvis: RigidTransform, objects: dict[str, RigidTransform]) -> SceneState:

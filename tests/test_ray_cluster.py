@@ -30,8 +30,8 @@ from pathlib import Path
 
 import pytest
 
-from haf_drake import episodes
-from haf_drake.executor import RAY_NODE_KEY
+from haf_drake.experiments import evaluate
+from haf_drake.experiments.executor import RAY_NODE_KEY
 
 HAS_RAY = importlib.util.find_spec("ray") is not None
 CLI = "import sys; from haf_drake.cli import main; sys.exit(main(sys.argv[1:]))"
@@ -79,8 +79,8 @@ def test_eval_rows_keep_where_they_ran(tmp_path, monkeypatch):
             results.append(r)
         return results
 
-    monkeypatch.setattr(episodes, "run_map", fake_run_map)
-    result = episodes.evaluate_to(out, "scripted", ["toy_storage"], [0, 1], progress=False)
+    monkeypatch.setattr(evaluate, "run_map", fake_run_map)
+    result = evaluate.evaluate_to(out, "scripted", ["toy_storage"], [0, 1], progress=False)
     assert [row[RAY_NODE_KEY] for row in seen_in_partial[-1]] == [where, where]
     assert "traceback" not in seen_in_partial[-1][1]
     written = json.loads(out.read_text())

@@ -6,7 +6,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from haf_drake.sim import run_scenario
+from haf_drake.sim.closed_loop import run_scenario
 
 pytestmark = pytest.mark.slow
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from haf_drake.cli import main
-from haf_drake.scenario import Push, Scenario
-from haf_drake.sim import build_closed_loop, initial_state, run_scenario, simulate
-from haf_drake.sources import ScriptedCommandSource
+from haf_drake.sim.closed_loop import build_closed_loop, initial_state, run_scenario, simulate
+from haf_drake.sim.scenario import Push, Scenario
+from haf_drake.sim.sources import ScriptedCommandSource
 
 
 def test_stands_five_seconds_without_falling():
@@ -86,7 +86,7 @@ def test_record_writes_a_replay_holding_the_robot(tmp_path):
 
 
 def test_head_camera_renders_the_scene():
-    from haf_drake.camera import rgb_array
+    from haf_drake.sim.camera import rgb_array
 
     bundle = build_closed_loop("talos", lambda layout: ScriptedCommandSource(lambda t: layout.nominal, layout.dim),
                                camera=True)
@@ -114,8 +114,8 @@ def test_tracking_error_is_measured_against_the_clamped_command():
     from types import SimpleNamespace
 
     from controllers.command import CommandLayout
-    from haf_drake.metrics import tracking_metrics
-    from haf_drake.robots import controller_model, load_robot_spec
+    from haf_drake.sim.metrics import tracking_metrics
+    from haf_drake.sim.robots import controller_model, load_robot_spec
 
     robot = controller_model(load_robot_spec("talos"))
     layout = CommandLayout.for_robot(robot)

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from haf_drake.cli import main
-from haf_drake.episodes import collect
-from haf_drake.steer_loop import check_recipe, steer_summary
+from haf_drake.experiments.collect import collect
+from haf_drake.experiments.steer_loop import check_recipe, steer_summary
 
 
 @pytest.fixture(scope="module")
@@ -207,7 +207,7 @@ def test_figure7_grid_runs_every_cell_and_resumes(toys, tmp_path, capsys):
 
 def test_figure7_rows_follow_the_papers_task_order():
     """Toy Storage before Basket Transfer (the paper's order), other tasks after; ID before OOD."""
-    from haf_drake.figure7 import _cell_order
+    from haf_drake.experiments.figure7 import _cell_order
 
     rows = [{"backbone": "flow-a", "task": t, "ood": o, "method": m}
             for t in ("basket_transfer", "a_task", "toy_storage") for o in (True, False) for m in ("haf-steer", "base")]

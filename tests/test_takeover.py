@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from haf_drake.episodes import collect
-from haf_drake.experts import ScriptedExpert, resumable
-from haf_drake.rollout import run_task_episode
-from haf_drake.takeover import TakeoverPolicy, switch_time
+from haf_drake.agents.experts import ScriptedExpert, resumable
+from haf_drake.agents.takeover import TakeoverPolicy, switch_time
+from haf_drake.experiments.collect import collect
+from haf_drake.tasks.rollout import run_task_episode
 
 
 def _tiny_run(tmp_path):
     """An untrained tiny flow VLA checkpoint (a learner that goes nowhere useful)."""
-    from haf_drake.robots import load_robot_spec
+    from haf_drake.sim.robots import load_robot_spec
     from policies import checkpoint as ckpt
     from policies.factory import build_policy
     from policies.layout import ActionLayout
@@ -47,7 +47,7 @@ def test_what_the_expert_can_resume():
 
 
 def test_only_the_expert_segment_is_recorded(tmp_path):
-    from haf_drake.episodes import make_policy
+    from haf_drake.agents.registry import make_policy
 
     learner = make_policy(f"flow:{_tiny_run(tmp_path)}", 0)
     policy = TakeoverPolicy(learner, 1.0)

@@ -7,7 +7,7 @@ import pytest
 from pydrake.math import RigidTransform
 
 from controllers.robot_spec import SpecError
-from haf_drake.tasks import SceneState, Scorer, load_task, sample_instance, task_names
+from haf_drake.tasks.specs import SceneState, Scorer, load_task, sample_instance, task_names
 
 TASKS = task_names()
 FAR = np.array([10.0, 10.0, 0.0])

@@ -2,7 +2,7 @@
 
 import json
 
-from haf_drake.report import plot_training_curves
+from haf_drake.experiments.report import plot_training_curves
 
 
 def test_curves_of_two_runs(tmp_path):

@@ -17,10 +17,9 @@ from controllers.robot_spec import (
     load_spec_file,
 )
 from controllers.strict_yaml import check_fields
-from haf_drake import scene, tasks
-from haf_drake.paths import MODELS_DIR, SCENARIOS_DIR
-from haf_drake.robots import ROBOTS, load_robot_spec
-from haf_drake.scenario import (
+from haf_drake.sim.paths import MODELS_DIR, SCENARIOS_DIR
+from haf_drake.sim.robots import ROBOTS, load_robot_spec
+from haf_drake.sim.scenario import (
     Push,
     RandomCommands,
     Segment,
@@ -28,6 +27,8 @@ from haf_drake.scenario import (
     load_scenario,
     parse_scenario,
 )
+from haf_drake.tasks import scene
+from haf_drake.tasks import specs as tasks
 
 
 def _raw(path):
@@ -155,7 +156,7 @@ def test_scenario_is_what_the_file_says(name):
 # ---------------------------------------------------------------- plant: and controller: sections
 
 def test_scenario_plant_and_controller_settings_reach_the_built_diagram():
-    from haf_drake.sim import build_scenario
+    from haf_drake.sim.closed_loop import build_scenario
 
     scenario = parse_scenario({"name": "x", "plant": {"time_step": 0.001, "contact_approximation": "sap",
                                                       "gripper_kp": 30.0},

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from haf_drake.episodes import make_policy
-from haf_drake.vla_policy import ChunkedVLAPolicy
+from haf_drake.agents.registry import make_policy
+from haf_drake.agents.vla_policy import ChunkedVLAPolicy
 
 
 class FakeLoaded:
@@ -64,8 +64,8 @@ def test_bad_policy_names():
 def test_tiny_checkpoint_drives_the_task_loop(tmp_path):
     """An untrained tiny flow VLA in the closed loop: the camera is rendered, chunks are sampled
     on schedule and every command reaching the controller is finite."""
-    from haf_drake.robots import load_robot_spec
-    from haf_drake.rollout import run_task_episode
+    from haf_drake.sim.robots import load_robot_spec
+    from haf_drake.tasks.rollout import run_task_episode
     from policies import checkpoint as ckpt
     from policies.factory import build_policy
     from policies.layout import ActionLayout
@@ -90,9 +90,9 @@ def test_tiny_checkpoint_drives_the_task_loop(tmp_path):
 def test_oracle_checkpoint_reads_the_privileged_target(tmp_path):
     """An oracle-perception checkpoint gets the proprioception plus the target's and goal's
     positions in the heading frame; the rollout says it was an oracle."""
-    from haf_drake.oracle import ORACLE_KEY
-    from haf_drake.robots import load_robot_spec
-    from haf_drake.rollout import run_task_episode
+    from haf_drake.sim.robots import load_robot_spec
+    from haf_drake.tasks.oracle import ORACLE_KEY
+    from haf_drake.tasks.rollout import run_task_episode
     from policies import checkpoint as ckpt
     from policies.factory import build_policy
     from policies.layout import ActionLayout
@@ -120,7 +120,7 @@ def test_oracle_checkpoint_reads_the_privileged_target(tmp_path):
 
 
 def test_command_jerk_of_known_streams():
-    from haf_drake.vla_policy import command_jerk
+    from haf_drake.agents.vla_policy import command_jerk
 
     t = np.arange(40) * 0.05
     cubic = np.stack([t**3, np.full_like(t, 2.0), 5 * t], 1)    # jerk 6 on channel 0, 0 elsewhere
@@ -134,8 +134,8 @@ def test_hand_space_chunk_reaches_its_poses_through_ik():
     """A hand-space chunk whose joints are off by 0.1 rad but whose gripper poses are right:
     the commands reaching the controller are joints that put the grippers at those poses."""
     from controllers.hand_space import HandSpace
-    from haf_drake.robots import controller_model, load_robot_spec
-    from haf_drake.rollout import run_task_episode
+    from haf_drake.sim.robots import controller_model, load_robot_spec
+    from haf_drake.tasks.rollout import run_task_episode
 
     spec = load_robot_spec("talos")
     hands = HandSpace(controller_model(spec))
@@ -170,9 +170,9 @@ def test_hand_space_chunk_reaches_its_poses_through_ik():
 def test_checkpoint_trained_on_other_channel_names_is_refused(tmp_path):
     """A checkpoint records the channel names it was trained on; a reordered state is refused
     by name before any rollout, the matching order loads."""
-    from haf_drake.observation import proprio_names
-    from haf_drake.robots import controller_model, load_robot_spec
-    from haf_drake.rollout import run_task_episode
+    from haf_drake.sim.robots import controller_model, load_robot_spec
+    from haf_drake.tasks.observation import proprio_names
+    from haf_drake.tasks.rollout import run_task_episode
     from policies import checkpoint as ckpt
     from policies.factory import build_policy
     from policies.layout import ActionLayout

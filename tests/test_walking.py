@@ -7,8 +7,8 @@ import numpy as np
 from controllers.footsteps import Footstep, FootstepPlanner
 from controllers.lipm_mpc import LipmMpc, SupportSample
 from controllers.support import hull_halfplanes, inside, rectangle_halfplanes
-from haf_drake.scenario import Scenario, Segment
-from haf_drake.sim import run_scenario
+from haf_drake.sim.closed_loop import run_scenario
+from haf_drake.sim.scenario import Scenario, Segment
 
 
 def test_footsteps_respect_limits_and_never_cross():
@@ -71,7 +71,7 @@ def test_mpc_keeps_the_zmp_inside_support_while_stepping():
 
 def test_out_of_range_and_nan_move_commands_are_clamped_with_a_warning(caplog):
     from controllers.command import CommandLayout, CommandSanitizer
-    from haf_drake.robots import controller_model, load_robot_spec
+    from haf_drake.sim.robots import controller_model, load_robot_spec
 
     spec = load_robot_spec("talos")
     layout = CommandLayout.for_robot(controller_model(spec))

@@ -8,7 +8,7 @@ from controllers.command import CommandLayout
 from controllers.controller import ControllerConfig, WholeBodyController
 from controllers.qp_solvers import installed_solvers
 from controllers.wbqp import QpReferences, WholeBodyQP
-from haf_drake.robots import controller_model, load_robot_spec
+from haf_drake.sim.robots import controller_model, load_robot_spec
 
 
 @pytest.fixture(scope="module")

@@ -16,9 +16,9 @@ from controllers.arm_ik import ArmIK, front_grasp_rotation
 from controllers.command import CommandLayout
 from controllers.rotations import wrap_angle, yaw_of
 
-from .observation import base_yaw
-from .rollout import Observation, TaskPolicy
-from .tasks import TaskInstance
+from ..tasks.observation import base_yaw
+from ..tasks.rollout import Observation, TaskPolicy
+from ..tasks.specs import TaskInstance
 
 REACH_FORWARD = 0.42        # m from the pelvis to a grasp point, along the heading
 HAND_LATERAL = 0.17         # m to the side for a one-hand grasp

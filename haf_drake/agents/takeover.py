@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..tasks.rollout import Observation, TaskPolicy
+from ..tasks.specs import Scorer
 from .experts import ScriptedExpert, resumable
-from .rollout import Observation, TaskPolicy
-from .tasks import Scorer
 
 DEFAULT_WINDOW = (4.0, 16.0)      # s: the approach, stop and reach of Basket Transfer and Toy Storage
 

@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 
-from .oracle import ORACLE_KEY, ORACLE_NAMES, oracle_state
-from .rollout import COMMAND_PERIOD, Observation, TaskPolicy
+from ..tasks.oracle import ORACLE_KEY, ORACLE_NAMES, oracle_state
+from ..tasks.rollout import COMMAND_PERIOD, Observation, TaskPolicy
 
 
 def parse_latency(text: str | float) -> str | float:
@@ -83,7 +83,7 @@ class ChunkedVLAPolicy(TaskPolicy):
         from policies.layout import ActionLayout
         from policies.runtime import LoadedPolicy
 
-        from .observation import proprio_names
+        from ..tasks.observation import proprio_names
 
         meta = self.policy.meta if self.policy else ckpt.read_meta(self.run)
         self.hands = None

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .plant import PlantConfig
-from .report import print_rows
+from ..experiments.report import print_rows
+from ..sim.plant import PlantConfig
 
 
 def _stats(samples_s: list[float]) -> dict:
@@ -20,9 +20,9 @@ def _stats(samples_s: list[float]) -> dict:
 
 def recorded_controller_inputs(robot_name: str, scenario: str = "upper_body", duration: float = 4.0):
     """(q, v, command) seen by the controller at every tick of a real closed-loop run."""
-    from .scenario import CommandScript, load_scenario
-    from .sim import build_closed_loop, initial_state, simulate
-    from .sources import ScriptedCommandSource
+    from ..sim.closed_loop import build_closed_loop, initial_state, simulate
+    from ..sim.scenario import CommandScript, load_scenario
+    from ..sim.sources import ScriptedCommandSource
 
     sc = load_scenario(scenario)
     bundle = build_closed_loop(robot_name, lambda layout: ScriptedCommandSource(CommandScript(sc, layout), layout.dim))
@@ -57,7 +57,7 @@ def tsid_anchor_tick(tsid_python: str, script: str | None = None) -> dict:
     import re
     import subprocess
 
-    from .paths import REPO_ROOT
+    from ..sim.paths import REPO_ROOT
 
     script = Path(script) if script else REPO_ROOT.parent / "shared" / "anchors" / "tsid_talos_tick.py"
     if not script.is_file():
@@ -199,8 +199,8 @@ def _pd_held_rtf(robot_name: str, duration: float, config: PlantConfig) -> dict:
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from .plant import add_robot_plant, finalize_robot_plant, nominal_state
-    from .robots import load_robot_spec
+    from ..sim.plant import add_robot_plant, finalize_robot_plant, nominal_state
+    from ..sim.robots import load_robot_spec
 
     builder = DiagramBuilder()
     handles = add_robot_plant(builder, load_robot_spec(robot_name), config, finalize=False)
@@ -242,8 +242,8 @@ def bench_sim(robot_name: str = "talos", duration: float = 5.0, solvers: list[st
 
     from controllers.qp_solvers import installed_solvers
 
-    from .scenario import Scenario, load_scenario
-    from .sim import run_scenario
+    from ..sim.closed_loop import run_scenario
+    from ..sim.scenario import Scenario, load_scenario
 
     solvers = solvers or installed_solvers()
     config = PlantConfig()
@@ -270,8 +270,8 @@ def bench_mpc(robot_name: str = "talos", duration: float = 8.0) -> dict:
     """LIPM MPC solve time while walking, next to the QP tick of the same closed-loop run."""
     from dataclasses import replace
 
-    from .scenario import load_scenario
-    from .sim import run_scenario
+    from ..sim.closed_loop import run_scenario
+    from ..sim.scenario import load_scenario
 
     results, bundle = run_scenario(replace(load_scenario("walk_forward"), robot=robot_name, duration=duration))
     mpc = bundle.controller.planner.mpc

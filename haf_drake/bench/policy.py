@@ -17,8 +17,8 @@ from policies.layout import ActionLayout
 
 def robot_shapes(robot: str = "talos") -> tuple[ActionLayout, int]:
     """The robot's command layout and the width of its ``observation.state``."""
-    from .observation import proprio_names
-    from .robots import controller_model, load_robot_spec
+    from ..sim.robots import controller_model, load_robot_spec
+    from ..tasks.observation import proprio_names
 
     spec = load_robot_spec(robot)
     return ActionLayout(spec.group_slices()), len(proprio_names(controller_model(spec)))

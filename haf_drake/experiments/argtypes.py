@@ -20,8 +20,8 @@ from typing import Callable
 SEED_MAX = 2**32 - 1          # numpy's seed range
 MAX_SEEDS = 100_000           # more seeds than this in one list is a typo, not a study
 
-# What marks a folder each subcommand writes (the writers own the names: haf_drake.dataset,
-# policies.checkpoint and policies.train, policies.steer.steering.STEER_META, haf_drake.figure7).
+# What marks a folder each subcommand writes (the writers own the names: policies.lerobot,
+# policies.checkpoint and policies.train, policies.steer.steering.STEER_META, haf_drake.experiments.figure7).
 FOLDER_MARKERS = {"dataset": "meta/info.json", "training run": "checkpoints", "checkpoint": "model.safetensors",
                   "steer run": "steer.json", "figure7 grid": "figure7.json"}
 OUT_KINDS = {"collect": "dataset", "train": "training run", "steer": "steer run", "figure7": "figure7 grid",
@@ -137,14 +137,14 @@ def names(valid: Callable[[], object], what: str) -> Callable[[str], list[str]]:
 
 
 def _task(name: str) -> str:
-    from .tasks import load_task
+    from ..tasks.specs import load_task
 
     load_task(name)              # an unknown name lists the valid ones; a malformed file names the field
     return name
 
 
 def _tasks(text: str) -> list[str]:
-    from .tasks import task_names
+    from ..tasks.specs import task_names
 
     given = task_names() if text == "all" else [t.strip() for t in text.split(",") if t.strip()]
     if not given:
@@ -153,13 +153,13 @@ def _tasks(text: str) -> list[str]:
 
 
 def _scenario(name: str):
-    from .scenario import load_scenario
+    from ..sim.scenario import load_scenario
 
     return load_scenario(name)
 
 
 def _latency(text: str):
-    from .vla_policy import parse_latency
+    from ..agents.vla_policy import parse_latency
 
     return parse_latency(text)
 

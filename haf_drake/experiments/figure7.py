@@ -83,7 +83,7 @@ def run_cell(cell: Cell, out: Path, *, seeds: list[int], episodes: int, bc_steps
     """Steer (if the method does) and evaluate one cell; both resume. `report_only`: only a
     finished cell is read (None if it is not). The offline buffer holds ``data_root/TASK``, and
     with `dart` also ``data_root/TASK_dart``."""
-    from .episodes import evaluate_to
+    from .evaluate import evaluate_to
 
     eval_json = out / "eval" / f"{cell.slug}.json"
     steer_dir = None if cell.method == "base" else out / "steer" / cell.slug
@@ -139,7 +139,7 @@ def run_figure7(vlas: list[str], tasks: list[str], out: str | Path, *, methods=M
     early-stop BC. `report_only`: run nothing, report the finished cells."""
     from tqdm import tqdm
 
-    from .tasks import load_task
+    from ..tasks.specs import load_task
 
     for t in tasks:
         load_task(t)

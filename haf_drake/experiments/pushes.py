@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .scenario import Push, Scenario
-from .sim import run_scenario
+from ..sim.closed_loop import run_scenario
+from ..sim.scenario import Push, Scenario
 
 DIRECTIONS = {"front": (1.0, 0.0), "back": (-1.0, 0.0), "left": (0.0, 1.0), "right": (0.0, -1.0)}
 # "front" pushes the robot forward (force along +x, applied from behind).

@@ -8,6 +8,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 
 def _clean(obj: Any) -> Any:
     if isinstance(obj, dict):
@@ -140,3 +142,19 @@ def plot_training_curves(runs: dict[str, str | Path], out: str | Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def success_interval(successes: int, n: int) -> list[float] | None:
+    """95% Wilson interval of a binomial success rate (scipy), or None without rollouts."""
+    if n == 0:
+        return None
+    from scipy.stats import binomtest
+
+    ci = binomtest(successes, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return [float(ci.low), float(ci.high)]
+
+
+def mean_of(values) -> float | None:
+    """The mean of the values that are not None, or None if there are none."""
+    v = [float(x) for x in values if x is not None]
+    return float(np.mean(v)) if v else None

@@ -1,10 +1,10 @@
 """HAF-Steer against the simulator (paper section 4): the frozen VLA drives Talos through the
 whole-body controller while a small SAC agent picks each chunk's initial noise.
 
-* :class:`SteeredVLAPolicy`: the receding-horizon VLA policy whose chunks start from steered
-  noise: features x -> actor z -> codec decode (eq. 9) -> the VLA's (stage-3) noise.
-* :func:`offline_episodes`: the demonstrations cut at the decision points the closed loop uses
-  (every 40 commands), with their demonstrated H-step chunks, for the offline buffer (eq. 6).
+The policy it trains is :class:`haf_drake.agents.steered.SteeredVLAPolicy`; the offline
+buffer comes from :func:`policies.steer.steering.offline_episodes` (the demonstrations cut at
+the closed loop's decision points, eq. 6) and its diagnostics from :mod:`policies.steer.diagnostics`.
+
 * :func:`steer`: ``haf-drake steer``. BC initialisation (eq. 7) on the offline buffer, then one
   simulated episode after another: one RL step is one executed chunk, the sparse terminal reward
   is 1 when the episode reaches all three milestones, a fall terminates. After each episode,
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .vla_policy import ChunkedVLAPolicy
+from ..agents.steered import SteeredVLAPolicy, load_vla
 
 METHODS = ("haf-steer", "dsrl", "noise-bc")
 ONLINE_METHODS = ("haf-steer", "dsrl")          # the methods that run online episodes after BC
@@ -32,121 +32,6 @@ STATE_FILE, EPISODES_FILE = "online_state.pt", "episodes.jsonl"
 ONLINE_SEED0 = 1000            # online episodes use seeds 1000, 1001, ... (evaluation: 0-999)
 ONLINE_CAPACITY = 20_000       # online transitions kept (about 1000 episodes of 20 chunks)
 RECIPE_DEFAULTS = {"bc_holdout": 0}     # what runs that did not record a setting used
-
-
-class SteeredVLAPolicy(ChunkedVLAPolicy):
-    """A ChunkedVLAPolicy whose every chunk is sampled from the agent's decoded noise
-    (:class:`policies.steer.steering.SteeredPolicy`, the prefix encoded once per chunk); the
-    decisions (features, latent) are kept for the replay buffer."""
-
-    def __init__(self, run: str, agent, codec, *, deterministic: bool, seed: int = 0,
-                 latency: str | float = "none", policy=None, kind: str | None = None):
-        super().__init__(run, kind=kind, latency=latency, seed=seed, policy=policy)
-        self.agent, self.codec, self.deterministic = agent, codec, deterministic
-        self.steering = None
-
-    def reset(self, inst, layout, robot) -> None:
-        from policies.steer.steering import SteeredPolicy
-
-        super().reset(inst, layout, robot)
-        if self.steering is None:
-            self.steering = SteeredPolicy(self.policy.model, self.agent, self.codec, num_steps=self.policy.num_steps)
-            self.steering.generator = self.policy.generator     # the VLA's own sampling noise
-        self.features: list[np.ndarray] = []
-        self.latents: list[np.ndarray] = []
-
-    def predict(self, obs) -> tuple[np.ndarray, float]:
-        t0 = time.perf_counter()
-        out = self.steering.act(self.policy.observation(obs.image, self.model_state(obs), obs.instruction),
-                                self.deterministic)
-        chunk = self.policy.to_robot_units(out["actions"])
-        self.features.append(out["features"][0].numpy())
-        self.latents.append(out["z"][0].numpy())
-        return chunk, time.perf_counter() - t0
-
-
-def offline_episodes(dataset, normalizer, execute: int = 40):
-    """Each demonstration as {"obs": decision-point observations plus the last frame,
-    "actions": (T, H, D) normalized demonstrated chunks, "success"}."""
-    for ep, row in enumerate(dataset.episodes):
-        arr = dataset.episode_arrays(ep)
-        n = len(arr["action"])
-        ticks = list(range(0, n, execute))
-        state = normalizer.normalize("state", arr["state"].astype(np.float32))
-        obs = [{"image": arr["frames"][t], "state": state[t], "instruction": arr["instruction"]}
-               for t in ticks + [n - 1]]
-        chunks = np.stack([dataset.chunk(ep, t)[0] for t in ticks]).astype(np.float32)
-        yield {"obs": obs, "actions": normalizer.normalize("actions", chunks),
-               "success": bool(row.get("success", True))}
-
-
-def demo_round_trip(vla, demos: list[dict], codec, max_chunks: int = 32, refine_iters: int = 0) -> dict:
-    """Flow reversal checked on demonstrated chunks (normalized units): invert with the sampler's
-    step count, regenerate from that noise ("inversion"), and from the noise after the codec
-    ("codec": DCT truncation to K coefficients, or DSRL's repeat)."""
-    import torch
-
-    from policies.flow import euler_integrate
-    from policies.steer.inversion import round_trip, velocity_fn_for
-
-    obs, chunks = [], []
-    for d in demos:
-        for o, a in zip(d["obs"][:-1], d["actions"]):
-            obs.append(o)
-            chunks.append(a)
-    obs, chunks = obs[:max_chunks], torch.as_tensor(np.stack(chunks[:max_chunks]))
-    batch = _demo_batch(obs)
-    fn = velocity_fn_for(vla, batch, chunks)
-    steps = vla.config.num_steps
-    plain = round_trip(fn, chunks, steps, refine_iters)
-    coded = euler_integrate(fn, codec.decode(codec.encode(plain["noise"])), steps)
-    result = {"chunks": len(obs), "inversion_rmse": plain["rmse"], "inversion_relative": plain["relative"],
-              "codec_rmse": float((coded - chunks).pow(2).mean().sqrt()), "codec_relative": _relative(coded, chunks)}
-    if codec.kind == "spectral":
-        result.update(_fill_comparison(fn, plain["noise"], chunks, codec, coded, steps))
-    return result
-
-
-def _relative(x, ref) -> float:
-    return float((x - ref).norm() / ref.norm().clamp_min(1e-12))
-
-
-def _fill_comparison(fn, noise, chunks, codec, coded, steps: int) -> dict:
-    """The two inverses of the K-coefficient truncation (zero padding, the paper; fresh Gaussian
-    noise in the dropped coefficients): the chunks they regenerate, their error and their jerk
-    (third difference RMS in normalized units per control step), and the noise energy kept.
-    `coded` is the chunk already regenerated with the codec's own fill."""
-    import torch
-
-    from policies.flow import euler_integrate
-    from policies.steer.spectral import idct_pad, kept_energy_fraction
-
-    def jerk(a):
-        return float(torch.diff(a, n=3, dim=-2).pow(2).mean().sqrt())
-
-    fills = {"demonstrated": {"jerk": jerk(chunks)}}
-    for fill in ("zero", "noise"):
-        regen = coded if fill == codec.fill else euler_integrate(
-            fn, idct_pad(codec.coefficients(noise), codec.horizon, fill, torch.Generator().manual_seed(0)), steps)
-        fills[fill] = {"relative": _relative(regen, chunks), "jerk": jerk(regen)}
-    return {"energy_kept": kept_energy_fraction(noise, codec.k), "energy_kept_white": codec.k / codec.horizon,
-            "fills": fills}
-
-
-def _load_vla(vla_run: str, robot: str, seed: int):
-    """(LoadedPolicy, robot spec): the checkpoint, refused if made for another robot or layout."""
-    from policies.checkpoint import read_meta
-    from policies.layout import ActionLayout
-    from policies.runtime import LoadedPolicy
-
-    from .observation import proprio_names
-    from .robots import controller_model, load_robot_spec
-
-    read_meta(vla_run)                     # a missing or corrupt checkpoint: refused before the robot model loads
-    spec = load_robot_spec(robot)
-    lp = LoadedPolicy(vla_run, expect_layout=ActionLayout(spec.group_slices()), expect_robot=spec.name,
-                      expect_state_dim=len(proprio_names(controller_model(spec))), seed=seed)
-    return lp, spec
 
 
 def _make_codec(method: str, horizon: int, action_dim: int, k: int, fill: str):
@@ -207,27 +92,29 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
 
     from policies import checkpoint as ckpt
     from policies.demo_dataset import DemoDataset
+    from policies.lerobot import read_json
+    from policies.steer.diagnostics import demo_round_trip, held_out_chunk_error
     from policies.steer.sac import ReplayBuffer, SACConfig, SpectralSAC, episode_transitions
     from policies.steer.steering import (
         build_offline_buffer,
         feature_dim,
         freeze,
+        hold_out,
         load_steer_run,
+        offline_episodes,
         save_steer_run,
         steer_meta,
         vla_fingerprint,
     )
 
-    from .dataset import read_json
-    from .episodes import success
+    from ..tasks.rollout import run_task_episode, success
+    from ..tasks.specs import load_task
     from .report import write_jsonl
-    from .rollout import run_task_episode
-    from .tasks import load_task
 
     if method not in METHODS:
         raise ValueError(f"unknown steering method {method!r}; valid: {', '.join(METHODS)}")
     load_task(task)
-    lp, spec = _load_vla(vla_run, robot, seed)
+    lp, spec = load_vla(vla_run, robot, seed)
     if lp.kind not in ("flow", "haf"):
         raise ValueError(f"{vla_run} holds a {lp.kind!r} model; steering needs a flow or HAF VLA")
     vla = freeze(lp.model)
@@ -245,15 +132,8 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
                      {**expect, **run_settings(method, utd=utd, seed=seed, refine_iters=refine_iters, k=k, fill=fill)},
                      out)
         state = torch.load(out / STATE_FILE, weights_only=False)
-        if "agent" in state:                # the weights file may be an episode ahead of the state
-            agent.load_state_dict(state["agent"])
-        agent.actor_opt.load_state_dict(state["actor_opt"])
-        agent.critic_opt.load_state_dict(state["critic_opt"])
-        agent.alpha_opt.load_state_dict(state["alpha_opt"])
-        agent.critic_target.load_state_dict(state["critic_target"])
-        agent.updates, agent.rng = state["updates"], state["rng"]
-        agent.generator.set_state(state["generator"])
-        online, offline = _restore_buffer(state["online"]), _restore_buffer(state["offline"])
+        agent.load_full_state_dict(state)   # its weights: the weights file may be an episode ahead of the state
+        online, offline = ReplayBuffer.from_state_dict(state["online"]), ReplayBuffer.from_state_dict(state["offline"])
         done_eps, bc_loss = state["episodes_done"], state["bc_loss"]
         round_trip, early_stopping = meta.get("round_trip"), meta.get("bc_early_stopping")
     else:
@@ -275,7 +155,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
         agent = SpectralSAC(feature_dim(vla), codec.latent_dim, 3.0, cfg)
         early = None
         if bc_holdout:
-            offline, holdout, held = _hold_out(offline, demos, bc_holdout, seed)
+            offline, holdout, held = hold_out(offline, demos, bc_holdout, seed)
             early = agent.bc_pretrain_early_stopped(offline, holdout, bc_steps)
             bc = early.pop("losses")
             early["chunk_error"] = held_out_chunk_error(vla, agent, codec, held, lp.num_steps)
@@ -297,11 +177,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
         """The state file is the commit point: weights and meta go first (a state always has them),
         episodes.jsonl after; a resumed run rewrites both from its state."""
         save_steer_run(out, agent, codec, meta)
-        torch.save({"agent": agent.state_dict(), "actor_opt": agent.actor_opt.state_dict(),
-                    "critic_opt": agent.critic_opt.state_dict(),
-                    "alpha_opt": agent.alpha_opt.state_dict(), "critic_target": agent.critic_target.state_dict(),
-                    "updates": agent.updates, "rng": agent.rng, "generator": agent.generator.get_state(),
-                    "online": _buffer_state(online), "offline": _buffer_state(offline),
+        torch.save({**agent.full_state_dict(), "online": online.state_dict(), "offline": offline.state_dict(),
                     "episodes_done": done_eps, "bc_loss": bc_loss}, out / (STATE_FILE + ".tmp"))
         (out / (STATE_FILE + ".tmp")).replace(out / STATE_FILE)
         write_jsonl(out / EPISODES_FILE, done_eps)
@@ -349,50 +225,12 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
     return steer_summary(out)
 
 
-def _hold_out(offline, demos: list[dict], n: int, seed: int):
-    """(training buffer, held-out buffer, held-out demonstrations): `n` demonstrations drawn
-    with `seed`; `offline` holds the transitions of all `demos`, in order."""
-    starts = np.cumsum([0, *(len(d["actions"]) for d in demos)])
-    held = sorted(np.random.default_rng(seed).choice(len(demos), n, replace=False).tolist())
-    kept = [e for e in range(len(demos)) if e not in held]
-
-    def rows(episodes):
-        return [i for e in episodes for i in range(starts[e], starts[e + 1])]
-    return offline.subset(rows(kept)), offline.subset(rows(held)), [demos[e] for e in held]
-
-
-def held_out_chunk_error(vla, agent, codec, demos: list[dict], num_steps: int | None = None) -> dict:
-    """How close chunks come to the demonstrated ones at held-out demonstrations' decision points
-    (relative error, normalized units): the deterministic steered actor's, and the base model's
-    from fresh Gaussian noise."""
-    import torch
-
-    from policies.steer.steering import SteeredPolicy
-
-    steered = SteeredPolicy(vla, agent, codec, num_steps=num_steps)
-    generator = torch.Generator().manual_seed(0)
-    chunks: dict[str, list] = {"steered": [], "base": [], "demonstrated": []}
-    with torch.no_grad():
-        for d in demos:
-            batch = _demo_batch(d["obs"][:-1])
-            chunks["steered"].append(steered.act(batch, deterministic=True)["actions"])
-            chunks["base"].append(vla.sample_actions(batch, num_steps=num_steps, generator=generator))
-            chunks["demonstrated"].append(torch.as_tensor(d["actions"]))
-    ref = torch.cat(chunks.pop("demonstrated"))
-    return {"chunks": len(ref), **{k: _relative(torch.cat(v), ref) for k, v in chunks.items()}}
-
-
-def _demo_batch(obs: list[dict]) -> dict:
-    return {"image": np.stack([o["image"] for o in obs]), "state": np.stack([o["state"] for o in obs]),
-            "instruction": [o["instruction"] for o in obs]}
-
-
 def steer_summary(out: str | Path) -> dict:
     """The summary of a steering run, read from its ``steer.json`` and ``episodes.jsonl``
     (so that a finished run can be reported without its weights or replay state)."""
     from policies.steer.steering import STEER_META
 
-    from .episodes import mean_of
+    from .report import mean_of
 
     out = Path(out)
     meta = json.loads((out / STEER_META).read_text())
@@ -418,24 +256,6 @@ def _early_stopping_summary(early: dict | None) -> dict:
             "bc_holdout_loss": {"start": curve[0][1], "best": early["best_holdout_loss"], "end": curve[-1][1]}}
 
 
-def _buffer_state(buf) -> dict:
-    """A replay buffer's filled part, for the checkpoint."""
-    n = len(buf)
-    return {"capacity": buf.capacity, "ptr": buf.ptr, "data": {k: v[:n].copy() for k, v in buf.data.items()}}
-
-
-def _restore_buffer(state: dict):
-    from policies.steer.sac import ReplayBuffer
-
-    data = state["data"]
-    buf = ReplayBuffer(data["obs"].shape[1], data["action"].shape[1], state["capacity"])
-    n = len(data["reward"])
-    for k, v in data.items():
-        buf.data[k][:n] = v
-    buf.size, buf.ptr = n, state["ptr"]
-    return buf
-
-
 def _tb_writer(out: Path):
     try:
         from torch.utils.tensorboard import SummaryWriter
@@ -444,12 +264,3 @@ def _tb_writer(out: Path):
     return SummaryWriter(str(out / "tb"))
 
 
-def load_steered_policy(vla_run: str, steer_run: str, *, kind: str | None, seed: int,
-                        latency: str | float = "none", robot: str = "talos") -> SteeredVLAPolicy:
-    """The deterministic steered policy of a finished steering run, for evaluation."""
-    from policies.steer.steering import load_steer_run
-
-    lp, spec = _load_vla(vla_run, robot, seed)
-    agent, codec, _ = load_steer_run(steer_run, lp.model, robot=spec.name)
-    return SteeredVLAPolicy(vla_run, agent, codec, deterministic=True, seed=seed, latency=latency, policy=lp,
-                            kind=kind)

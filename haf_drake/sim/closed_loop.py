@@ -4,17 +4,18 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
+from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import VectorLogSink
 
 from controllers.command import CommandLayout
 from controllers.controller import ControllerConfig, WholeBodyController
 
+from .bundle import SimBundle
 from .contact_log import FootContactLogger
 from .metrics import foot_slip, locomotion_metrics, logged_trajectories, qp_stats, tracking_metrics
 from .plant import PlantConfig, RobotHandles, add_robot_plant, finalize_robot_plant
@@ -27,23 +28,6 @@ from .wbc_system import WholeBodyControllerSystem
 LOG_PERIOD = 1.0 / 128.0
 FALL_HEIGHT_DROP = 0.35      # m below the nominal pelvis height
 FALL_TILT = 0.8              # rad of pelvis tilt
-
-
-@dataclass
-class SimBundle:
-    """Everything a study needs from a built closed-loop diagram."""
-
-    diagram: Diagram
-    handles: RobotHandles
-    controller: WholeBodyController
-    wbc_system: WholeBodyControllerSystem
-    layout: CommandLayout
-    state_log: VectorLogSink
-    command_log: VectorLogSink
-    contact_log: FootContactLogger
-    meshcat: MeshcatSession | None = None
-    camera: object | None = None
-    extras: dict = field(default_factory=dict)
 
 
 def build_closed_loop(spec_name: str, command_system, *, plant_config: PlantConfig | None = None,

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 import pinocchio as pin
 
@@ -11,11 +9,9 @@ from controllers.command import CommandSanitizer
 from controllers.controller import WholeBodyController
 from controllers.rotations import yaw_of
 
+from .bundle import SimBundle
 from .scenario import CommandScript
 from .wbc_system import WholeBodyControllerSystem
-
-if TYPE_CHECKING:
-    from .sim import SimBundle
 
 STANCE_FORCE_N = 50.0      # a sole carrying more than this is in stance
 

@@ -6,7 +6,7 @@ import os
 import sys
 from pathlib import Path
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]     # haf_drake/sim/paths.py
 MODELS_DIR = REPO_ROOT / "models"
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
 

@@ -28,15 +28,15 @@ from pydrake.systems.primitives import ConstantVectorSource
 from controllers.command import CommandLayout
 from controllers.controller import ControllerConfig
 
-from .camera import rgb_array
+from ..sim.camera import rgb_array
+from ..sim.closed_loop import build_closed_loop, initial_state
+from ..sim.plant import PlantConfig
+from ..sim.robots import controller_model, load_robot_spec
 from .observation import proprio_names, proprioception
 from .oracle import ORACLE_NAMES, oracle_state
-from .plant import PlantConfig
-from .robots import controller_model, load_robot_spec
 from .rollout import COMMAND_PERIOD, SceneReader, TaskMonitor, place_robot
 from .scene import PlacedObject, add_object, set_start_pose
-from .sim import build_closed_loop, initial_state
-from .tasks import Scorer, load_task, sample_instance
+from .specs import Scorer, load_task, sample_instance
 
 ENV_ID = "HafDrake-v0"
 

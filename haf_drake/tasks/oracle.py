@@ -13,7 +13,7 @@ import numpy as np
 
 from controllers.rotations import yaw_of
 
-from .tasks import SceneState, TaskInstance, _inside, grasp_points, item_position
+from .specs import SceneState, TaskInstance, _inside, grasp_points, item_position
 
 ORACLE_KEY = "observation.privileged.oracle"
 ORACLE_NAMES = ("item_x", "item_y", "item_z", "goal_x", "goal_y", "goal_z")

@@ -20,13 +20,14 @@ from pydrake.systems.sensors import ImageRgba8U
 from controllers.command import CommandLayout
 from controllers.controller import ControllerConfig
 
+from ..sim.bundle import SimBundle
+from ..sim.closed_loop import build_closed_loop, fall_monitor, initial_state, simulate
+from ..sim.plant import PlantConfig
+from ..sim.viz import MeshcatSession
 from .observation import proprioception
 from .oracle import oracle_state
-from .plant import PlantConfig
 from .scene import PlacedObject, add_object, set_start_pose
-from .sim import SimBundle, build_closed_loop, fall_monitor, initial_state, simulate
-from .tasks import SceneState, Scorer, TaskInstance, load_task, sample_instance
-from .viz import MeshcatSession
+from .specs import SceneState, Scorer, TaskInstance, load_task, sample_instance
 
 COMMAND_PERIOD = 0.05       # s: the 20 Hz command stream
 SCORE_PERIOD = 0.1
@@ -194,6 +195,10 @@ class EpisodeResult:
     recording: dict = field(default_factory=dict)
 
 
+def success(summary: dict) -> bool:
+    """An episode's success: every milestone reached (score 100) and no fall."""
+    return summary.get("score", 0.0) >= 100.0 - 1e-6 and not summary.get("fell", False)
+
 def place_robot(x0: np.ndarray, bundle: SimBundle, start: tuple[float, float, float]) -> np.ndarray:
     """Move the standing robot's floating base to (x, y, yaw) on the floor, keeping it at rest."""
     import pinocchio as pin
@@ -274,7 +279,7 @@ def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = Fa
 
 
 def _camera_shape(robot: str) -> tuple[int, int]:
-    from .robots import load_robot_spec
+    from ..sim.robots import load_robot_spec
 
     cam = load_robot_spec(robot).camera
     return cam.width, cam.height

@@ -19,8 +19,8 @@ from pydrake.multibody.tree import FixedOffsetFrame, RigidBody, SpatialInertia, 
 from controllers.robot_spec import SpecError
 from controllers.strict_yaml import read_yaml
 
-from .paths import MODELS_DIR
-from .typed_yaml import given, load_typed
+from ..sim.paths import MODELS_DIR
+from ..sim.typed_yaml import given, load_typed
 
 OBJECTS_FILE = MODELS_DIR / "objects.yaml"
 OBJECT_STIFFNESS = 5.0e4       # N/m, point contact

@@ -18,9 +18,9 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from controllers.robot_spec import SpecError
 from controllers.strict_yaml import read_yaml
 
-from .paths import MODELS_DIR
+from ..sim.paths import MODELS_DIR
+from ..sim.typed_yaml import given, load_typed
 from .scene import ObjectModel, get_object
-from .typed_yaml import given, load_typed
 
 TASKS_DIR = MODELS_DIR / "tasks"
 LIFT_HEIGHT = 0.04         # m above the start height that counts as lifted

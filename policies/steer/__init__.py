@@ -9,4 +9,6 @@ Modules:
                LayerNorm critics, BC initialisation (eq. 7), mixed offline-online SAC (eq. 8).
     steering   frozen-VLA wrapper: features, codec decode (eq. 9), steered sampling, the
                offline buffer from demonstrations, run metadata checks.
+    diagnostics  flow-reversal round trip of demonstrated chunks (with the codec's fills) and
+               the BC-initialised actor's error on held-out demonstrations.
 """

@@ -1,6 +1,7 @@
 """Mixed offline-online SAC in the normalized spectral action space (paper eq. 7-8).
 
-* :class:`ReplayBuffer` of VLA-level transitions (x, z, r, x', done);
+* :class:`ReplayBuffer` of VLA-level transitions (x, z, r, x', done), its checkpoint in
+  ``state_dict``;
   :func:`episode_transitions` applies the sparse terminal reward (1 on the last transition of
   a successful episode, else 0).
 * :class:`SquashedGaussianActor`: z = bound * tanh(u), u ~ N(mu(x), sigma(x)), per-coefficient
@@ -9,7 +10,8 @@
 * :class:`SpectralSAC`: BC initialisation (eq. 7, actor only), then updates on mixed batches
   whose offline share decays on a schedule (:func:`offline_ratio`); SAC losses use the whole
   batch, the BC term only its offline part (eq. 8); learned entropy temperature;
-  ``utd`` gradient updates per environment step.
+  ``utd`` gradient updates per environment step; ``full_state_dict`` is everything a resumed
+  run restores (weights, optimizers, update count, random generators).
 """
 
 from __future__ import annotations
@@ -88,6 +90,34 @@ class ReplayBuffer:
 
     def everything(self) -> dict[str, torch.Tensor]:
         return {k: torch.from_numpy(v[:self.size]) for k, v in self.data.items()}
+
+    def state_dict(self) -> dict[str, Any]:
+        """The buffer for a checkpoint: its capacity, write position and filled part
+        ({"capacity", "ptr", "data": the first ``len(self)`` rows of each array})."""
+        n = len(self)
+        return {"capacity": self.capacity, "ptr": self.ptr, "data": {k: v[:n].copy() for k, v in self.data.items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what `state_dict` returned, into a buffer of the same capacity and sizes."""
+        data = state["data"]
+        rows = {k: v.shape[1:] for k, v in self.data.items()}
+        given = {k: np.shape(data[k])[1:] for k in rows}
+        if state["capacity"] != self.capacity or given != rows:
+            raise ValueError(f"replay buffer state (capacity {state['capacity']}, rows {given}) does not fit "
+                             f"this buffer (capacity {self.capacity}, rows {rows})")
+        n = len(data["reward"])
+        for k, v in self.data.items():
+            v[:] = 0.0
+            v[:n] = data[k]
+        self.size, self.ptr = n, state["ptr"]
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, Any]) -> "ReplayBuffer":
+        """A new buffer holding what `state_dict` returned."""
+        data = state["data"]
+        buf = cls(data["obs"].shape[1], data["action"].shape[1], state["capacity"])
+        buf.load_state_dict(state)
+        return buf
 
     def subset(self, idx) -> "ReplayBuffer":
         """A new buffer holding the transitions at `idx` (positions in insertion order, before
@@ -196,6 +226,29 @@ class SpectralSAC(nn.Module):
         self.rng = np.random.default_rng(cfg.seed)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.updates = 0
+
+    def full_state_dict(self) -> dict[str, Any]:
+        """Everything a resumed run needs beyond the constructor's arguments: the weights
+        (``state_dict()``, the module's: actor, critics, target critics, temperature; what a
+        steer run's ``agent.safetensors`` holds), the three optimizers, the target critics again
+        (for states written before the weights were), the update count and both random
+        generators. A steer run's ``online_state.pt`` holds these keys."""
+        return {"agent": self.state_dict(), "actor_opt": self.actor_opt.state_dict(),
+                "critic_opt": self.critic_opt.state_dict(), "alpha_opt": self.alpha_opt.state_dict(),
+                "critic_target": self.critic_target.state_dict(), "updates": self.updates, "rng": self.rng,
+                "generator": self.generator.get_state()}
+
+    def load_full_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what `full_state_dict` returned. A state without ``agent`` (written before the
+        weights were part of it) keeps the weights already loaded (``agent.safetensors``)."""
+        if "agent" in state:
+            self.load_state_dict(state["agent"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.alpha_opt.load_state_dict(state["alpha_opt"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.updates, self.rng = state["updates"], state["rng"]
+        self.generator.set_state(state["generator"])
 
     @torch.no_grad()
     def act(self, x: torch.Tensor, deterministic: bool = False) -> torch.Tensor:

@@ -4,7 +4,9 @@
 features, normalized proprio] -> actor z -> codec decode (IDCT_K, or DSRL's repeat) ->
 noise -> the frozen VLA's sampler (``noise`` for the single-stage model, ``stage3_noise``
 for HAF-VLA). :func:`build_offline_buffer` makes the offline replay buffer from
-demonstrations (flow inversion, DCT, eq. 5 statistics, sparse terminal reward).
+demonstrations (flow inversion, DCT, eq. 5 statistics, sparse terminal reward) cut at the
+closed loop's decision points by :func:`offline_episodes`; :func:`hold_out` keeps some of them
+out of it to early-stop BC on.
 :func:`steer_meta` / :func:`check_steer_meta` tie a steering run to the exact VLA weights
 and robot, refusing one made for another.
 """
@@ -83,6 +85,33 @@ class SteeredPolicy:
             a = self.vla.sample_actions(obs, stage3_noise=noise, num_steps=self.num_steps,
                                         cache=cache, generator=self.generator)
         return {"actions": a, "z": z, "noise": noise, "features": x}
+
+
+def offline_episodes(dataset, normalizer, execute: int = 40):
+    """Each demonstration as {"obs": decision-point observations plus the last frame,
+    "actions": (T, H, D) normalized demonstrated chunks, "success"}."""
+    for ep, row in enumerate(dataset.episodes):
+        arr = dataset.episode_arrays(ep)
+        n = len(arr["action"])
+        ticks = list(range(0, n, execute))
+        state = normalizer.normalize("state", arr["state"].astype(np.float32))
+        obs = [{"image": arr["frames"][t], "state": state[t], "instruction": arr["instruction"]}
+               for t in ticks + [n - 1]]
+        chunks = np.stack([dataset.chunk(ep, t)[0] for t in ticks]).astype(np.float32)
+        yield {"obs": obs, "actions": normalizer.normalize("actions", chunks),
+               "success": bool(row.get("success", True))}
+
+
+def hold_out(offline, demos: list[dict], n: int, seed: int):
+    """(training buffer, held-out buffer, held-out demonstrations): `n` demonstrations drawn
+    with `seed`; `offline` holds the transitions of all `demos`, in order."""
+    starts = np.cumsum([0, *(len(d["actions"]) for d in demos)])
+    held = sorted(np.random.default_rng(seed).choice(len(demos), n, replace=False).tolist())
+    kept = [e for e in range(len(demos)) if e not in held]
+
+    def rows(episodes):
+        return [i for e in episodes for i in range(starts[e], starts[e + 1])]
+    return offline.subset(rows(kept)), offline.subset(rows(held)), [demos[e] for e in held]
 
 
 @torch.no_grad()

@@ -1,10 +1,10 @@
-"""haf_drake.policy_bench (``haf-drake bench vla|steer``) on the tiny preset, few repeats."""
+"""haf_drake.bench.policy (``haf-drake bench vla|steer``) on the tiny preset, few repeats."""
 
 import json
 
 import pytest
 
-from haf_drake.policy_bench import bench_steer, bench_vla
+from haf_drake.bench.policy import bench_steer, bench_vla
 
 
 @pytest.fixture(scope="module")

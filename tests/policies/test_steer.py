@@ -144,6 +144,40 @@ def test_bc_early_stopping_keeps_the_actor_that_fits_held_out_demonstrations_bes
                                                           train.everything()["obs"][[1, 3]])
 
 
+def test_sac_and_replay_buffer_resume_from_their_state_dicts(tmp_path):
+    """A resumed agent (weights, optimizers, update count, both generators) and its buffers
+    (a ring that has wrapped) carry on exactly as the uninterrupted ones, through torch.save."""
+    rng = np.random.default_rng(0)
+    cfg = SACConfig(hidden=32, batch_size=16, utd=3)
+    agent, buf = SpectralSAC(3, 4, 2.0, cfg), ReplayBuffer(3, 4, capacity=40)
+    for _ in range(3):                                       # 60 transitions: the ring wraps
+        x = rng.normal(size=(20, 3)).astype(np.float32)
+        buf.add_batch(x, rng.normal(size=(20, 4)), rng.random(20), x, np.zeros(20))
+        agent.train_step(buf, buf)
+    torch.save({**agent.full_state_dict(), "online": buf.state_dict()}, tmp_path / "state.pt")
+    state = torch.load(tmp_path / "state.pt", weights_only=False)
+    assert {"agent", "actor_opt", "critic_opt", "alpha_opt", "critic_target", "updates", "rng",
+            "generator"} <= set(state)                     # the keys of a steer run's online_state.pt
+    resumed = SpectralSAC(3, 4, 2.0, SACConfig(hidden=32, batch_size=16, utd=3, seed=1))
+    resumed.load_full_state_dict(state)
+    again = ReplayBuffer.from_state_dict(state["online"])
+    assert (len(again), again.ptr, again.capacity) == (len(buf), buf.ptr, 40)
+    assert all(np.array_equal(again.data[k], buf.data[k]) for k in buf.data)
+    assert resumed.updates == agent.updates == 9
+    assert agent.train_step(buf, buf) == resumed.train_step(again, again)
+    x = torch.from_numpy(rng.normal(size=(5, 3)).astype(np.float32))
+    assert torch.equal(agent.act(x), resumed.act(x))
+    for a, b in zip(agent.state_dict().values(), resumed.state_dict().values()):
+        assert torch.equal(a, b)
+    older = {k: v for k, v in state.items() if k != "agent"}  # a state written before the weights were
+    weights_only = SpectralSAC(3, 4, 2.0, cfg)
+    weights_only.load_state_dict(state["agent"])
+    weights_only.load_full_state_dict(older)
+    assert all(torch.equal(a, b) for a, b in zip(weights_only.state_dict().values(), state["agent"].values()))
+    with pytest.raises(ValueError, match="capacity 40"):
+        ReplayBuffer(3, 4, capacity=10).load_state_dict(state["online"])
+
+
 @pytest.mark.parametrize("kind,method", [("flow", "haf-steer"), ("haf", "haf-steer"),
                                          ("haf", "dsrl")])
 def test_steering_keeps_vla_frozen(trained, kind, method):

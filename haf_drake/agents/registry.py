@@ -1,0 +1,50 @@
+"""The registry of policy kinds: a policy by name (`make_policy`), scripted or a trained checkpoint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+POLICY_KINDS = ("scripted", "haf:RUN", "flow:RUN", "act:RUN")
+
+
+def check_steer(policy: str, steer: str | None) -> None:
+    if steer is None:
+        return
+    if not policy.startswith(("haf:", "flow:")):
+        raise ValueError(f"--steer steers a flow or HAF VLA (haf:RUN or flow:RUN), not {policy!r}")
+    if not Path(steer).exists():
+        raise FileNotFoundError(f"--steer {steer}: no steering run there")
+
+
+def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none",
+                steer: str | None = None, execute: int = 40, samples: int = 1):
+    """Policy by name: `scripted` (the privileged expert) or `KIND:RUN` (a trained checkpoint
+    folder; the kind is checked against the checkpoint's model), optionally steered by the
+    agent of a `haf-drake steer` run."""
+    check_steer(name, steer)
+    if name == "scripted":
+        from .experts import ScriptedExpert
+
+        return ScriptedExpert(noise=noise, seed=seed)
+    kind, sep, run = name.partition(":")
+    if sep and kind in ("haf", "flow", "act") and run:
+        if not Path(run).exists():
+            raise FileNotFoundError(f"policy {name!r}: no run folder or checkpoint at {run}")
+        from .vla_policy import check_checkpoint
+
+        check_checkpoint(run, kind, execute)
+        if steer is not None:
+            from .steered import load_steered_policy
+
+            if execute != 40:
+                raise ValueError(f"--execute {execute}: a steered policy executes the 40 commands per chunk it "
+                                 "was steered with")
+            if samples != 1:
+                raise ValueError(f"--samples {samples}: a steered policy plays the one sample its noise decodes to")
+            return load_steered_policy(run, steer, kind=kind, seed=seed, latency=latency)
+        from .vla_policy import ChunkedVLAPolicy
+
+        if samples != 1 and kind == "act":
+            raise ValueError(f"--samples {samples}: an ACT model samples no noise (give 1)")
+        return ChunkedVLAPolicy(run, kind=kind, latency=latency, seed=seed, execute=execute, samples=samples)
+    raise ValueError(f"unknown policy {name!r}; valid: {', '.join(POLICY_KINDS)}")

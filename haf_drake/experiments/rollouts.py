@@ -1,0 +1,56 @@
+"""One rollout from a small picklable description: `RolloutConfig` and `rollout_worker`.
+
+The simulator is built inside the worker (`rollout_worker`), so the same code runs serially, in a
+process pool or on Ray (:mod:`.executor`); :mod:`.collect` and :mod:`.evaluate` run many.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..agents.registry import make_policy
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    task: str
+    seed: int
+    ood: bool = False
+    policy: str = "scripted"
+    noise: float = 0.0
+    robot: str = "talos"
+    record: bool = False
+    duration: float | None = None
+    record_html: str | None = None
+    steer: str | None = None            # a `haf-drake steer` run steering the VLA's noise
+    latency: str | float = "none"       # VLA chunks take effect after: none | measured | seconds
+    qp_solver: str = "osqp"             # the whole-body QP's solver
+    execute: int = 40                   # VLA commands executed per chunk (of H), as the paper
+    takeover_at: float | None = None    # expert takeover: `policy` drives until then, the expert after
+    samples: int = 1                    # VLA policies: flow samples averaged into each chunk
+
+
+def rollout_worker(cfg: RolloutConfig) -> dict:
+    """Run one episode from its config (inside a worker); the recording rides along if asked."""
+    from ..tasks.rollout import run_task_episode
+
+    if cfg.takeover_at is None:
+        policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute, cfg.samples)
+    else:
+        from ..agents.takeover import TakeoverPolicy
+
+        learner = make_policy(cfg.policy, cfg.seed, 0.0, cfg.latency, cfg.steer, cfg.execute, cfg.samples)
+        policy = TakeoverPolicy(learner, cfg.takeover_at, noise=cfg.noise, seed=cfg.seed)
+    result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
+                              duration=cfg.duration, record_html=cfg.record_html, qp_solver=cfg.qp_solver)
+    out = dict(result.summary, policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency,
+               qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples,
+               time_limit_s=cfg.duration)
+    if hasattr(policy, "episode_stats"):
+        out.update(policy.episode_stats())
+    events = getattr(policy, "events", None)
+    if events is not None:
+        out["expert_events"] = [[t, what, details] for t, what, details in events]
+    if cfg.record:
+        out["recording"] = result.recording
+    return out
