@@ -387,9 +387,10 @@ def cmd_dataset(args) -> int:
 TRAIN_KINDS = ("flow", "haf", "haf-alljoint", "haf-armfirst", "act")
 
 
-def _training_data(data: list[str], spec, horizon: int, cache_gb: float, oracle: bool, arm_space: str):
+def _training_data(data: list[str], spec, horizon: int, cache_gb: float | None, oracle: bool, arm_space: str):
     """The demonstration datasets as a model of that kind reads them, and the HandSpace of a
-    hand-space model (else None)."""
+    hand-space model (else None). The decoded-video cache holds the whole data unless
+    `cache_gb` bounds it (below the data's size, random batches re-decode whole episodes)."""
     from policies.demo_dataset import DemoDataset
 
     from .sim.robots import controller_model
@@ -400,12 +401,18 @@ def _training_data(data: list[str], spec, horizon: int, cache_gb: float, oracle:
         from controllers.hand_space import HandSpace
 
         hands = HandSpace(controller_model(spec))
-    ds = DemoDataset(data, horizon=horizon, cache_bytes=int(cache_gb * 2**30),
+    ds = DemoDataset(data, horizon=horizon, cache_bytes=int((cache_gb or 0) * 2**30),
                      state_features=("observation.state", ORACLE_KEY) if oracle else ("observation.state",),
                      action_map=hands.to_hand if hands else None, action_names=hands.names if hands else None)
     if len(ds.recorded_action_names) != len(spec.channels):
         raise ValueError(f"the datasets hold {len(ds.recorded_action_names)}-dimensional actions, robot "
                          f"{spec.name!r} has {len(spec.channels)} command channels")
+    need = ds.decoded_bytes
+    if cache_gb is None:
+        ds.cache_bytes = need
+    elif ds.cache_bytes < need:
+        print(f"warning: --cache-gb {cache_gb:g} holds less than the decoded video ({need / 2**30:.1f} GiB): "
+              "batches will decode episodes again and again (slow)", file=sys.stderr)
     return ds, hands
 
 
@@ -636,8 +643,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "minilm when installed (auto); default: auto")
     p.add_argument("--threads", type=t.count,
                    help="torch CPU threads (1 leaves a core to a simulation); default: torch's")
-    p.add_argument("--cache-gb", type=t.non_negative, default=4.0,
-                   help="decoded-video cache; the whole dataset should fit (about 1.3 GiB per 50 episodes); default: 4")
+    p.add_argument("--cache-gb", type=t.non_negative,
+                   help="bound of the decoded-video cache (about 1.3 GiB per 50 episodes at 128 x 96); "
+                        "default: the whole data")
     _robot(p)
     _outputs(p, "write the training summary to PATH")
     p.set_defaults(func=cmd_train)
@@ -653,7 +661,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=t.seed, help="the split's seed; default: the run's")
     p.add_argument("--execute", type=t.count, default=40, help="commands executed per chunk; default: 40")
     _samples_arg(p)
-    p.add_argument("--cache-gb", type=t.non_negative, default=4.0, help="decoded-video cache; default: 4")
+    p.add_argument("--cache-gb", type=t.non_negative, help="bound of the decoded-video cache; default: the whole data")
     _outputs(p, "write the metrics to PATH")
     p.set_defaults(func=cmd_probe)
 

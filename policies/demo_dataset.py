@@ -244,6 +244,12 @@ class DemoDataset(Dataset):
         return tuple(self._roots[0].info["features"][self.image_key]["shape"])
 
     @property
+    def decoded_bytes(self) -> int:
+        """Memory the decoded frames of every episode take (what a cache must hold so that
+        random batches never decode an episode twice)."""
+        return len(self) * int(np.prod(self.image_shape))
+
+    @property
     def episodes(self) -> list[dict]:
         """One dict per episode (meta/episodes row without its stats columns, ``info``
         parsed), plus ``root``; indexed like :meth:`episode_arrays`."""

@@ -101,6 +101,7 @@ def test_reader_items_and_padding(root):
     assert err < 10, err
     arrays = ds.episode_arrays(1)
     assert arrays["frames"].shape == (7, H, W, 3)
+    assert ds.decoded_bytes == sum(ds.frames(e).nbytes for e in range(3))   # what a whole-data cache holds
     np.testing.assert_allclose(arrays[POSES], ref["extras"][POSES], rtol=1e-6)
     np.testing.assert_allclose(arrays["timestamp"], np.arange(7) / FPS, rtol=1e-6)
 

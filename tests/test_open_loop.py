@@ -86,7 +86,7 @@ def test_probe_is_zero_for_the_demonstrated_chunk_and_measures_a_known_offset(de
     # 0.1 rad at the shoulder moves one hand by about 0.1 x arm length (0.5-0.6 m); the other stays.
     assert 0.01 < off["hand_position_error_m"] < 0.05
     assert 0.02 < off["grasp_hand_error_m"] < 0.1                       # the moved (left) hand, at the grasp
-    assert off["score_m"] == pytest.approx(off["hand_position_error_m"] + 0.05, rel=1e-3)
+    assert off["score_m"] == pytest.approx(off["hand_position_error_m"] + 0.05 + off["grasp_hand_error_m"], rel=1e-3)
 
 
 def test_training_keeps_the_best_probed_weights_and_stops_on_patience(demos, talos, tmp_path):

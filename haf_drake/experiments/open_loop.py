@@ -4,8 +4,10 @@ At the decision points of each held-out episode (every `execute` frames, as the 
 replans) the policy predicts a chunk from the recorded observation; its executed part is
 compared with what the expert commanded next: base velocity RMS (m/s, vx and vy), yaw-rate RMS
 (rad/s), arm joint RMS (rad) and the hand position error (m) of the predicted arm targets,
-through the robot's forward kinematics with the waist as demonstrated. `score_m` (hand error
-plus one second of base velocity error, both in metres) is what training stops on.
+through the robot's forward kinematics with the waist as demonstrated, and the closing hand's
+error at each episode's first grasp. `score_m` (hand error, plus one second of base velocity
+error, plus the grasp error where there is a grasp; all in metres) is what training keeps its
+best weights by and stops on.
 """
 
 from __future__ import annotations
@@ -124,7 +126,10 @@ class OpenLoopProbe:
                "arm_joint_rms": rms(p[:, self.i_arm] - y[:, self.i_arm]), "hand_position_error_m": hand,
                "score_m": hand + vel * 1.0, "decision_points": len(self.points)}
         if self.grasps:
+            # The grasp is where the closed loop fails (millimetres decide it), and the averaged
+            # hand error barely sees it: it counts in the score as much as both together.
             out["grasp_hand_error_m"] = self._grasp_error(model, normalizer)
+            out["score_m"] += out["grasp_hand_error_m"]
         return out
 
     def _grasp_error(self, model, normalizer) -> float:
