@@ -1,0 +1,101 @@
+"""Whole-body coordination metrics on synthetic trajectories whose answers are known."""
+
+import numpy as np
+import pytest
+
+from haf_drake.experiments.coordination import (
+    CoordinationMeter,
+    cross_correlation_peak,
+    high_frequency_share,
+    jerk_rms,
+    last_rise_before,
+    last_stop_before,
+    smoothed,
+    speed,
+    support_margin,
+)
+from haf_drake.sim.robots import controller_model, load_robot_spec
+
+DT = 0.05
+
+
+def test_speed_smoothing_and_motion_boundaries():
+    t = np.arange(0, 2, DT)
+    np.testing.assert_allclose(speed(np.stack([3 * t, 4 * t], 1), DT), 5.0)
+    np.testing.assert_allclose(smoothed(np.ones(10), 5), 1.0)          # edges use the samples there are
+    moving = np.array([0, 1, 1, 0, 0, 1, 1, 1, 0, 0], bool)
+    assert last_rise_before(moving, 9) == 5 and last_rise_before(moving, 3) == 1
+    assert last_rise_before(np.zeros(5, bool), 4) is None
+    assert last_stop_before(moving, 9) == 8 and last_stop_before(moving, 6) == 7
+    assert last_stop_before(np.zeros(5, bool), 4) == 0
+
+
+def test_support_margin_inside_and_outside():
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    assert support_margin([0.5, 0.5], square) == pytest.approx(0.5)
+    assert support_margin([0.9, 0.5], square) == pytest.approx(0.1)
+    assert support_margin([1.2, 0.5], square) == pytest.approx(-0.2)
+
+
+def test_spectrum_jerk_and_cross_correlation():
+    t = np.arange(0, 20, DT)
+    assert high_frequency_share(np.sin(2 * np.pi * 0.5 * t), 1 / DT) < 0.01
+    assert high_frequency_share(np.sin(2 * np.pi * 5.0 * t), 1 / DT) > 0.99
+    assert high_frequency_share(np.zeros(100), 1 / DT) is None
+    assert jerk_rms(t ** 3, DT) == pytest.approx(6.0, rel=1e-6)       # d3/dt3 t^3 = 6
+    a = np.exp(-((t - 8.0) / 0.5) ** 2)
+    b = np.exp(-((t - 9.0) / 0.5) ** 2)                                # b is a, one second later
+    rho, lag = cross_correlation_peak(a, b, DT)
+    assert rho == pytest.approx(1.0, abs=0.01) and lag == pytest.approx(1.0)
+    assert cross_correlation_peak(a, np.ones_like(a), DT) == (None, None)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return controller_model(load_robot_spec("talos"))
+
+
+def test_a_reach_that_starts_one_second_before_the_base_stops(robot):
+    """The base walks at 0.3 m/s until 5 s; the right arm's first joint moves from 4 s to 7 s;
+    the right gripper closes at 7.5 s. So the arm leads the stop by 1 s, the pelvis drifts 0.3 m
+    during the reach, the waist stays, and the nominal stance keeps the CoM well inside."""
+    spec = robot.spec
+    T = int(10 / DT)
+    t = np.arange(T) * DT
+    state_names = [j.name for j in robot.joints] + ["pelvis_z", "pelvis_roll", "pelvis_pitch",
+                                                      "base_vx", "base_vy", "base_yaw_rate"]
+    action_names = [c.name for c in spec.channels]
+    pose_names = [f"pelvis.{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+    q0 = robot.q_nominal
+    state = np.zeros((T, len(state_names)))
+    state[:, :robot.na] = q0[7:]
+    vx = np.where(t < 5.0, 0.3, 0.0)
+    state[:, state_names.index("base_vx")] = vx
+    poses = np.zeros((T, 7))
+    poses[:, 0] = q0[0] + np.cumsum(vx) * DT
+    poses[:, 2], poses[:, 3] = q0[2], 1.0
+    action = np.tile(np.asarray([0.0] * len(action_names)), (T, 1))
+    i_arm = action_names.index("right_1")
+    action[:, i_arm] = np.clip((t - 4.0) / 3.0, 0, 1) * 0.6                  # 0.2 rad/s from 4 s to 7 s
+    for side in ("left", "right"):
+        action[:, action_names.index(f"{side}_gripper")] = 1.0
+    action[t >= 7.5, action_names.index("right_gripper")] = 0.0
+
+    m = CoordinationMeter(robot, state_names, action_names, pose_names)
+    out = m(state, action, poses)
+    (reach,) = out["reaches"]
+    assert reach["t_close_s"] == pytest.approx(7.5) and reach["hand"] == list(spec.hands).index("right")
+    assert reach["arm_lead_s"] == pytest.approx(1.0, abs=0.15)
+    assert reach["base_drift_m"] == pytest.approx(0.3, abs=0.03)
+    assert reach["waist_pitch_change_rad"] == 0.0
+    assert 0.03 < reach["com_margin_min_m"] < 0.2
+    assert out["arm_lead_s"] == reach["arm_lead_s"]
+    assert out["jerk_rms"]["head"] == 0.0 and out["jerk_rms"]["manip"] > 0.0
+    # The arms' motion (4-7 s) follows the base's (0-5 s): the peak is at a positive lag.
+    assert out["base_arm_xcorr"] > 0 and out["base_arm_xcorr_lag_s"] > 1.0
+
+
+def test_a_recording_of_another_robot_is_refused(robot):
+    with pytest.raises(ValueError, match="channels"):
+        CoordinationMeter(robot, [j.name for j in robot.joints] + ["base_vx", "base_vy"], ["vx", "vy"],
+                          [f"pelvis.{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")])
