@@ -264,7 +264,7 @@ def no_work(monkeypatch):
     def tripwire(*_a, **_k):
         raise AssertionError("work started before the bad input was refused")
 
-    for target in ("haf_drake.sim.closed_loop.build_closed_loop", "haf_drake.tasks.rollout.run_task_episode",
+    for target in ("haf_drake.sim.closed_loop.make_station", "haf_drake.tasks.rollout.run_task_episode",
                    "haf_drake.experiments.collect.run_map", "haf_drake.experiments.evaluate.run_map",
                    "policies.train.train", "haf_drake.experiments.figure7.run_cell",
                    "policies.steer.steering.build_offline_buffer", "haf_drake.bench.control.bench_wbc",

@@ -66,10 +66,10 @@ class HeadView:
     """Renders the head camera's label image for a recorded state of the run."""
 
     def __init__(self, result, fixture: str | None = None):
-        b = result.bundle
+        b = result.station
         self.plant, self.sensor, self.instance, self.smap = b.handles.plant, b.camera, b.handles.instance, \
             b.handles.state_map
-        self.context = b.diagram.CreateDefaultContext()
+        self.context = result.diagram.CreateDefaultContext()
         self.pctx = self.plant.GetMyMutableContextFromRoot(self.context)
         self.sctx = self.sensor.GetMyContextFromRoot(self.context)
         # Welded furniture shares the world's label: give the fixture's visuals a label of their own.
@@ -113,12 +113,12 @@ def gaze_report(task: str, seed: int, upto: str = "place"):
     expert = RecordingExpert()
     result = run_task_episode(task, seed, expert, duration=RUN_FOR[upto])
     times = np.array([t for t, *_ in expert.ticks])
-    walk = np.array([cmd[result.bundle.layout.index("walk")] for *_, cmd in expert.ticks])
+    walk = np.array([cmd[result.station.layout.index("walk")] for *_, cmd in expert.ticks])
     starts = [t for t, what, _ in expert.events if what == "walk_to"]
     stances = [t for t, what, _ in expert.events if what == "stance"]
     targets = approach_targets(result)[:1 if upto == "pick" else None]
     assert len(stances) >= len(targets), f"run too short for {upto}: {expert.events}"
-    head = np.array([cmd[[result.bundle.layout.index("pan"), result.bundle.layout.index("tilt")]]
+    head = np.array([cmd[[result.station.layout.index("pan"), result.station.layout.index("tilt")]]
                      for *_, cmd in expert.ticks])
     rows = []
     for (kind, name, point), t0, t_stance in zip(targets, starts, stances):

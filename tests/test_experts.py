@@ -41,11 +41,11 @@ def test_dart_noise_labels_clean_commands():
     rec = result.recording
     assert rec["action"].shape[0] == rec["state"].shape[0] == 60
     # The labels are the expert's clean commands: the arm channels hold still while it walks.
-    arm = result.bundle.layout.spec.group_slices()["manip"]
+    arm = result.station.layout.spec.group_slices()["manip"]
     assert abs(rec["action"][-1, arm[0]:arm[1]] - rec["action"][-2, arm[0]:arm[1]]).max() < 1e-6
     # What was executed carries the perturbation, on the posture channels too (Toy Storage's squat
     # and lean depend on them), but never on the grippers.
-    layout = result.bundle.layout
+    layout = result.station.layout
     for name in ("pelvis_height", "pitch", "yaw", "pan", "vx", "left_4"):
         assert abs(expert.perturb[layout.index(name)]) > 1e-4, name
     grippers = [i for i, ch in enumerate(layout.spec.channels) if ch.gripper]

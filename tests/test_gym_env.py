@@ -65,7 +65,7 @@ def test_chunk_of_commands_and_bad_actions():
         env.step(chunk[0])
     obs, _, terminated, truncated, info = env.step(chunk)
     assert truncated and not terminated and info["t"] == pytest.approx(0.4)
-    head = proprio_names(env.unwrapped.bundle.handles.robot).index(layout.spec.channels[pan].joint)
+    head = proprio_names(env.unwrapped.station.handles.robot).index(layout.spec.channels[pan].joint)
     assert obs["state"][head] > 0.1                    # the head turns toward the commanded pan
     env.close()
 

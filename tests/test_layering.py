@@ -30,10 +30,12 @@ FORBIDDEN = {                                   # package -> top-level names it 
     "policies": ("pydrake", "haf_drake", "controllers"),
 }
 MAX_CHAIN_LAYERS = 5
-# The chain counted in modules is held where the sub-packages (issue 18) left it: 15, as before
-# them (when it ran through two cycles). The sim layer alone is 7 deep (closed_loop -> metrics ->
-# bundle -> plant -> robots -> urdf_prep -> paths); lower this as the station flattens it.
-MAX_CHAIN_MODULES = 15
+# The chain counted in modules: 15 when the sub-packages (issue 18) came, 13 since the station
+# (task rollouts reach the plant through sim.station alone: cli -> experiments.figure7 -> evaluate
+# -> rollouts -> agents.registry -> steered -> vla_policy -> tasks.rollout -> sim.station -> plant
+# -> robots -> urdf_prep -> paths). The sim layer alone is 7 deep (closed_loop -> metrics ->
+# scenario -> plant -> robots -> urdf_prep -> paths).
+MAX_CHAIN_MODULES = 13
 
 
 # ---------------------------------------------------------------- reading imports

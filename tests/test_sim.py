@@ -8,28 +8,29 @@ import numpy as np
 import pytest
 
 from haf_drake.cli import main
-from haf_drake.sim.closed_loop import build_closed_loop, initial_state, run_scenario, simulate
+from haf_drake.sim.closed_loop import run_scenario
 from haf_drake.sim.scenario import Push, Scenario
 from haf_drake.sim.sources import ScriptedCommandSource
+from haf_drake.sim.station import StationConfig, initial_state, make_station, simulate, with_command_source
 
 
 def test_stands_five_seconds_without_falling():
-    results, bundle = run_scenario("stand", duration=5.0)
+    results, run = run_scenario("stand", duration=5.0)
     assert not results["fell"]
     assert results["qp"]["failures"] == 0
     assert results["foot_slip_max_m"] < 1e-3
     assert abs(results["sim_time_s"] - 5.0) < 1e-9
     # Held up only by contact: no weld, the base is a floating body in the plant.
-    plant = bundle.handles.plant
+    plant = run.station.handles.plant
     assert plant.GetBodyByName("base_link").is_floating_base_body()
 
 
 def test_survives_a_push_front_and_side():
     scenario = Scenario(name="push_test", duration=4.0, pushes=(
         Push(t=1.0, duration=0.2, force=(60.0, 0.0, 0.0)), Push(t=2.5, duration=0.2, force=(0.0, 60.0, 0.0))))
-    results, bundle = run_scenario(scenario)
+    results, run = run_scenario(scenario)
     assert not results["fell"]
-    traj = bundle.extras["trajectory"]
+    traj = run.trajectory
     # The push really reached the plant: the pelvis is knocked forward, then sideways, and recovers.
     t, v = traj["t"], traj["v"]
     quiet = (t > 0.5) & (t < 1.0)
@@ -59,16 +60,17 @@ def test_nan_and_out_of_range_commands_never_reach_the_plant():
             return cmd
         return ScriptedCommandSource(script, layout.dim)
 
-    bundle = build_closed_loop("talos", hostile)
-    info = simulate(bundle, initial_state(bundle.handles, 0), 2.0)
+    station = make_station(StationConfig(robot="talos"))
+    diagram = with_command_source(station, hostile(station.layout))
+    info = simulate(diagram, station, initial_state(station.handles, 0), 2.0)
     assert not info["fell"]
-    sanitize = bundle.controller.sanitize
+    sanitize = station.controller.sanitize
     assert sanitize.nonfinite_events > 0 and sanitize.clamp_events > 0
     ctx = info["context"]
-    log = bundle.state_log.FindLog(ctx).data()
+    log = station.state_log.FindLog(ctx).data()
     assert np.all(np.isfinite(log))
-    robot = bundle.handles.robot
-    q, _ = bundle.handles.state_map.drake_to_pin(log[:, -1])
+    robot = station.handles.robot
+    q, _ = station.handles.state_map.drake_to_pin(log[:, -1])
     elbow = robot.joint_index["arm_left_4_joint"]
     assert robot.q_min[elbow] - 0.02 <= q[7 + elbow] <= robot.q_max[elbow] + 0.02
 
@@ -88,11 +90,12 @@ def test_record_writes_a_replay_holding_the_robot(tmp_path):
 def test_head_camera_renders_the_scene():
     from haf_drake.sim.camera import rgb_array
 
-    bundle = build_closed_loop("talos", lambda layout: ScriptedCommandSource(lambda t: layout.nominal, layout.dim),
-                               camera=True)
-    info = simulate(bundle, initial_state(bundle.handles, 0), 0.05)
-    image = rgb_array(bundle.camera, info["context"])
-    spec = bundle.handles.robot.spec
+    station = make_station(StationConfig(robot="talos", camera=True))
+    layout = station.layout
+    diagram = with_command_source(station, ScriptedCommandSource(lambda t: layout.nominal, layout.dim))
+    info = simulate(diagram, station, initial_state(station.handles, 0), 0.05)
+    image = rgb_array(station.camera, info["context"])
+    spec = station.handles.robot.spec
     assert image.shape == (spec.camera.height, spec.camera.width, 3)
     assert image.std() > 5.0                                   # not a blank frame
 
@@ -124,9 +127,9 @@ def test_tracking_error_is_measured_against_the_clamped_command():
     command[:, layout.index("left_1")] = 1e30
     traj = {"t": np.arange(n) * 0.1, "q": np.tile(robot.q_nominal, (n, 1)), "command": command,
             "pelvis_z": np.full(n, 1.0)}
-    bundle = SimpleNamespace(handles=SimpleNamespace(robot=robot), layout=layout,
-                             controller=SimpleNamespace(pelvis_z_nominal=1.0))
-    rms = tracking_metrics(bundle, traj, None, settle_s=0.0)
+    station = SimpleNamespace(handles=SimpleNamespace(robot=robot), layout=layout,
+                              controller=SimpleNamespace(pelvis_z_nominal=1.0))
+    rms = tracking_metrics(station, traj, None, settle_s=0.0)
     gap = layout.high[layout.index("left_1")] - layout.nominal[layout.index("left_1")]
     n_arm = sum(1 for ch in layout.spec.channels if ch.group == "manip" and ch.joint)
     assert rms["arms"] == pytest.approx(gap / np.sqrt(n_arm), rel=1e-6)

@@ -163,14 +163,14 @@ def test_scenario_plant_and_controller_settings_reach_the_built_diagram():
                                "controller": {"weights": {"com_w": 500.0}, "group_weights": {"waist": 5.0},
                                               "joint_speed_max": 1.2}}, "x.yaml")
     assert scenario.time_step == 0.001 and scenario.qp_solver == "osqp"
-    bundle = build_scenario(scenario)
-    plant, config = bundle.handles.plant, bundle.controller.config
+    station = build_scenario(scenario).station
+    plant, config = station.handles.plant, station.controller.config
     assert plant.time_step() == 0.001 and "Sap" in str(plant.get_discrete_contact_approximation())
     joint = load_robot_spec("talos").grippers["left"].joint
     (gripper,) = [plant.get_joint_actuator(k) for k in plant.GetJointActuatorIndices() if
                   plant.get_joint_actuator(k).joint().name() == joint]
     assert gripper.get_controller_gains().p == 30.0
-    assert bundle.controller.qp.w.com_w == 500.0 and config.joint_speed_max == 1.2
+    assert station.controller.qp.w.com_w == 500.0 and config.joint_speed_max == 1.2
     # A map keeps the defaults it does not name (yaml_load_typed's retain_map_defaults).
     assert config.group_weights == {"head": 1.0, "waist": 5.0, "manip": 1.0}
     with pytest.raises(SpecError, match="controller.qp_solver: 'qpoases' is not one of osqp"):

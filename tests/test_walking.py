@@ -95,9 +95,9 @@ def walk_then_stop(vx=0.25, vy=0.0, wz=0.0, walk_s=3.0, duration=7.5):
 
 
 def test_a_short_walk_then_a_stop_and_standing_still():
-    results, bundle = run_scenario(walk_then_stop())
+    results, run = run_scenario(walk_then_stop())
     assert not results["fell"]
-    planner = bundle.controller.planner
+    planner = run.station.controller.planner
     assert results["steps"] >= 4 and results["distance_m"] > 0.5
     assert planner.mode == "stand"                                   # stopped: back to double support
     left, right = planner.feet["left"], planner.feet["right"]

@@ -20,15 +20,16 @@ def _stats(samples_s: list[float]) -> dict:
 
 def recorded_controller_inputs(robot_name: str, scenario: str = "upper_body", duration: float = 4.0):
     """(q, v, command) seen by the controller at every tick of a real closed-loop run."""
-    from ..sim.closed_loop import build_closed_loop, initial_state, simulate
     from ..sim.scenario import CommandScript, load_scenario
     from ..sim.sources import ScriptedCommandSource
+    from ..sim.station import StationConfig, initial_state, make_station, simulate, with_command_source
 
     sc = load_scenario(scenario)
-    bundle = build_closed_loop(robot_name, lambda layout: ScriptedCommandSource(CommandScript(sc, layout), layout.dim))
-    bundle.wbc_system.record_inputs = True
-    simulate(bundle, initial_state(bundle.handles, 0), duration)
-    return bundle.handles.robot, bundle.layout, bundle.wbc_system.inputs
+    station = make_station(StationConfig(robot=robot_name))
+    diagram = with_command_source(station, ScriptedCommandSource(CommandScript(sc, station.layout), station.layout.dim))
+    station.wbc_system.record_inputs = True
+    simulate(diagram, station, initial_state(station.handles, 0), duration)
+    return station.handles.robot, station.layout, station.wbc_system.inputs
 
 
 def _replay(robot, layout, inputs, solver: str) -> dict:
@@ -273,10 +274,10 @@ def bench_mpc(robot_name: str = "talos", duration: float = 8.0) -> dict:
     from ..sim.closed_loop import run_scenario
     from ..sim.scenario import load_scenario
 
-    results, bundle = run_scenario(replace(load_scenario("walk_forward"), robot=robot_name, duration=duration))
-    mpc = bundle.controller.planner.mpc
+    results, run = run_scenario(replace(load_scenario("walk_forward"), robot=robot_name, duration=duration))
+    mpc = run.station.controller.planner.mpc
     ms = np.asarray(mpc.solve_ms)
-    tick_us = np.array([t[1] for t in bundle.wbc_system.tick_log])
+    tick_us = np.array([t[1] for t in run.station.wbc_system.tick_log])
     out = {"robot": robot_name, "scenario": "walk_forward", "horizon_s": mpc.N * mpc.dt, "samples": mpc.N,
            "variables": 2 * mpc.N, "constraints": mpc.N * mpc.m, "solves": int(len(ms)),
            "failures": int(mpc.failures), "fell": results["fell"],

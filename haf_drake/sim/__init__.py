@@ -11,11 +11,14 @@ Modules:
     camera       the head RgbdSensor (VTK, headless EGL).
     contact_log  measured foot contact: force and centre of pressure per foot.
     viz          Meshcat on localhost: live view and standalone HTML replays.
+    objects      primitive-geometry objects (furniture, free bodies, chains) built in the plant.
+    sources      the scripted 20 Hz command stream; pushes on a body.
+    station      the station: robot, scene, controller, loggers and camera in one Diagram with
+                 named ports (command in; plant_state, full_state, contact_results, actuation,
+                 head_image out); initial state, fall detection, simulate.
     scenario     scenario files: command scripts, pushes, plant and controller settings.
-    sources      the scripted 20 Hz command stream and pushes on a body.
-    bundle       SimBundle: what a study needs from a built closed-loop diagram.
     metrics      scores of a run from its logs: tracking, foot slip, locomotion, QP timing.
-    closed_loop  build, simulate and score the closed loop of a scenario; fall detection.
+    closed_loop  a scripted scenario on the station: build, simulate and score it.
 
 Imports pydrake, controllers and nothing else of haf_drake (the lowest layer).
 """

@@ -9,8 +9,8 @@ from controllers.command import CommandSanitizer
 from controllers.controller import WholeBodyController
 from controllers.rotations import yaw_of
 
-from .bundle import SimBundle
 from .scenario import CommandScript
+from .station import Station
 from .wbc_system import WholeBodyControllerSystem
 
 STANCE_FORCE_N = 50.0      # a sole carrying more than this is in stance
@@ -27,17 +27,17 @@ def qp_stats(wbc: WholeBodyControllerSystem, controller: WholeBodyController) ->
     return out
 
 
-def logged_trajectories(bundle: SimBundle) -> dict:
-    """Logged time, Pinocchio (q, v), commands, sole positions and pelvis height, on one clock."""
-    ctx = bundle.extras["context"]
-    slog = bundle.state_log.FindLog(ctx)
-    clog = bundle.command_log.FindLog(ctx)
+def logged_trajectories(station: Station, context) -> dict:
+    """Logged time, Pinocchio (q, v), commands, sole positions and pelvis height, on one clock,
+    from the station's loggers in the root `context` of a run."""
+    slog = station.state_log.FindLog(context)
+    clog = station.command_log.FindLog(context)
     t = slog.sample_times()
     X = slog.data().T
     C = clog.data().T
     n = min(len(t), len(C))
     t, X, C = t[:n], X[:n], C[:n]
-    robot, smap = bundle.handles.robot, bundle.handles.state_map
+    robot, smap = station.handles.robot, station.handles.state_map
     Q, V, soles, yaws, pelvis = [], [], [], [], []
     for x in X:
         q, v = smap.drake_to_pin(x)
@@ -49,12 +49,12 @@ def logged_trajectories(bundle: SimBundle) -> dict:
         Q.append(q)
         V.append(v)
     return {"t": t, "q": np.array(Q), "v": np.array(V), "command": C, "soles": np.array(soles),
-            "sole_yaw": np.array(yaws), "pelvis_z": np.array(pelvis), "contact": bundle.contact_log.arrays()}
+            "sole_yaw": np.array(yaws), "pelvis_z": np.array(pelvis), "contact": station.contact_log.arrays()}
 
 
-def tracking_metrics(bundle: SimBundle, traj: dict, script: CommandScript | None, settle_s: float) -> dict:
+def tracking_metrics(station: Station, traj: dict, script: CommandScript | None, settle_s: float) -> dict:
     """RMS tracking error per command group over settled samples, and the feet's slip."""
-    robot, layout, controller = bundle.handles.robot, bundle.layout, bundle.controller
+    robot, layout, controller = station.handles.robot, station.layout, station.controller
     t, Q = traj["t"], traj["q"]
     sanitize = CommandSanitizer(layout, warn=False)         # what the controller was asked to track
     C = np.stack([sanitize(c) for c in traj["command"]])
@@ -112,9 +112,9 @@ def _window_rate(t: np.ndarray, x: np.ndarray, window: float) -> np.ndarray:
     return (x[hi] - x[lo]) / dt[:, None] if x.ndim > 1 else (x[hi] - x[lo]) / dt
 
 
-def locomotion_metrics(bundle, traj: dict, script: CommandScript | None, settle_s: float) -> dict:
+def locomotion_metrics(station: Station, traj: dict, script: CommandScript | None, settle_s: float) -> dict:
     """Distance, gait-cycle-averaged velocity and yaw-rate tracking, steps, MPC timing."""
-    layout, planner = bundle.layout, bundle.controller.planner
+    layout, planner = station.layout, station.controller.planner
     t, Q, C = traj["t"], traj["q"], traj["command"]
     yaw = np.unwrap([np.arctan2(2 * (q[6] * q[5] + q[3] * q[4]), 1 - 2 * (q[4] ** 2 + q[5] ** 2)) for q in Q])
     period = planner.cfg.timing.step_period

@@ -35,6 +35,7 @@ from controllers.strict_yaml import read_yaml
 from .paths import SCENARIOS_DIR
 from .plant import PlantConfig
 from .robots import ROBOTS
+from .sources import Push
 from .typed_yaml import load_typed
 
 SEGMENT_KINDS = ("step", "ramp", "sine")
@@ -57,20 +58,6 @@ class Segment:
             raise SpecError(f"a {self.kind} needs 'until'")
         if self.kind in ("ramp", "sine") and self.until <= self.t:
             raise SpecError(f"until: {self.until:g} does not lie after the {self.kind}'s start t={self.t:g}")
-
-
-@dataclass(frozen=True)
-class Push:
-    t: float
-    duration: float
-    force: tuple[float, float, float]
-    body: str | None = None  # default: the robot's base body
-
-    def __post_init__(self):
-        if self.t < 0:
-            raise SpecError(f"t: {self.t:g} is before the start (needs t >= 0)")
-        if not self.duration > 0:
-            raise SpecError(f"duration: {self.duration:g} s needs to be > 0")
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -10,7 +11,23 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.framework import LeafSystem
 
-from .scenario import Push
+from controllers.robot_spec import SpecError
+
+
+@dataclass(frozen=True)
+class Push:
+    """A constant world-frame force (N) on a body (default: the robot's base) from `t` for `duration` s."""
+
+    t: float
+    duration: float
+    force: tuple[float, float, float]
+    body: str | None = None  # default: the robot's base body
+
+    def __post_init__(self):
+        if self.t < 0:
+            raise SpecError(f"t: {self.t:g} is before the start (needs t >= 0)")
+        if not self.duration > 0:
+            raise SpecError(f"duration: {self.duration:g} s needs to be > 0")
 
 
 class ScriptedCommandSource(LeafSystem):

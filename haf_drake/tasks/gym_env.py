@@ -1,7 +1,7 @@
 """Gymnasium interface: one scored task episode as a `gymnasium.Env`, registered as ``HafDrake-v0``.
 
 The agent is the 20 Hz command source: each step holds its whole-body command (or each of a
-chunk of them) for one 50 ms command period of the same closed loop as `run_task_episode`
+chunk of them) for one 50 ms command period of the same station as `run_task_episode`
 (robot, task scene, whole-body controller, head camera), then observes the head image and
 proprioception (and, with ``privileged=True``, the oracle state). The reward is the milestone
 progress, the increase of the normalized score / 100, so an episode's return is its final
@@ -23,19 +23,19 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from controllers.command import CommandLayout
 from controllers.controller import ControllerConfig
 
 from ..sim.camera import rgb_array
-from ..sim.closed_loop import build_closed_loop, initial_state
 from ..sim.plant import PlantConfig
 from ..sim.robots import controller_model, load_robot_spec
+from ..sim.station import StationConfig, initial_state, make_station
 from .observation import proprio_names, proprioception
 from .oracle import ORACLE_NAMES, oracle_state
 from .rollout import COMMAND_PERIOD, SceneReader, TaskMonitor, place_robot
-from .scene import PlacedObject, add_object, set_start_pose
 from .specs import Scorer, load_task, sample_instance
 
 ENV_ID = "HafDrake-v0"
@@ -90,32 +90,22 @@ class HafDrakeEnv(gym.Env):
         if seed is None:
             seed = int(self.np_random.integers(2**31))
         inst = sample_instance(self.task, seed, self.ood)
-        placed: dict[str, PlacedObject] = {}
-
-        def add_scene(plant):
-            for name, X_WO in inst.poses.items():
-                placed[name] = add_object(plant, name, inst.models[name], X_WO)
-            return placed
-
-        def command_source(layout):
-            self.source = ConstantVectorSource(layout.nominal)     # the agent's command, held
-            return self.source
-
-        bundle = build_closed_loop(self.robot, command_source, plant_config=PlantConfig(), camera=True,
-                                   add_scene=add_scene, controller_config=ControllerConfig(qp_solver=self.qp_solver))
-        plant = bundle.handles.plant
-        self.reader, self.scorer = SceneReader(bundle, placed), Scorer(inst)
+        station = make_station(StationConfig(robot=self.robot, plant=PlantConfig(),
+                                             controller=ControllerConfig(qp_solver=self.qp_solver),
+                                             objects=inst.scene_objects(), camera=True))
+        builder = DiagramBuilder()
+        builder.AddSystem(station.diagram)
+        self.source = builder.AddSystem(ConstantVectorSource(station.layout.nominal))   # the agent's command, held
+        builder.Connect(self.source.get_output_port(), station.diagram.GetInputPort("command"))
+        diagram = builder.Build()
+        self.reader, self.scorer = SceneReader(station), Scorer(inst)
         self.fall_info: dict = {"fell": False}
-        self.simulator = Simulator(bundle.diagram)
+        self.simulator = Simulator(diagram)
         context = self.simulator.get_mutable_context()
-        plant_context = plant.GetMyMutableContextFromRoot(context)
-        x0 = place_robot(initial_state(bundle.handles, seed), bundle, inst.robot_start)
-        plant.SetPositionsAndVelocities(plant_context, bundle.handles.instance, x0)
-        for p in placed.values():
-            set_start_pose(plant, plant_context, p)
-        self.simulator.set_monitor(TaskMonitor(bundle, self.reader, self.scorer, self.fall_info))
+        station.set_initial_state(context, place_robot(initial_state(station.handles, seed), station, inst.robot_start))
+        self.simulator.set_monitor(TaskMonitor(station, self.reader, self.scorer, self.fall_info))
         self.simulator.Initialize()
-        self.bundle, self.inst, self.seed = bundle, inst, seed
+        self.station, self.inst, self.seed = station, inst, seed
         self.source_context = self.source.GetMyMutableContextFromRoot(context)
         self.ticks, self.score = 0, 0.0
         return self._observe(), self._info()
@@ -152,10 +142,10 @@ class HafDrakeEnv(gym.Env):
         return self.simulator.get_context().get_time()
 
     def _image(self) -> np.ndarray:
-        return rgb_array(self.bundle.camera, self.simulator.get_context())
+        return rgb_array(self.station.camera, self.simulator.get_context())
 
     def _observe(self) -> dict:
-        plant = self.bundle.handles.plant
+        plant = self.station.handles.plant
         x = plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(self.simulator.get_context()))
         scene, q, v = self.reader.read(x, self._time())
         obs = {"image": self._image(), "state": proprioception(q, v)}
@@ -164,7 +154,7 @@ class HafDrakeEnv(gym.Env):
         return obs
 
     def _info(self) -> dict:
-        sanitize = self.bundle.controller.sanitize
+        sanitize = self.station.controller.sanitize
         return {"score": self.scorer.score, "milestones": list(self.scorer.achieved),
                 "fell": bool(self.fall_info["fell"]), "t": self._time(), "seed": self.seed,
                 "instruction": self.inst.instruction,

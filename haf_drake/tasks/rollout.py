@@ -1,10 +1,13 @@
-"""Task rollouts: the robot, a task scene and a policy emitting the 20 Hz whole-body command.
+"""Task rollouts: the station with a task scene, driven by a policy emitting the 20 Hz command.
 
-The policy (scripted expert or VLA) runs in `PolicyCommandSystem`, a LeafSystem that reads the
-full plant state, builds an `Observation` (proprioception, head camera on request, the
-instruction, and privileged object poses that only experts may use), and holds the command it
-returns. A `TaskMonitor` scores the milestones at 10 Hz and ends the episode when all three are
-reached (after a short settle) or when the robot falls.
+`run_task_episode` builds a station (`sim.station`) holding the task instance's objects, adds a
+`PolicyCommandSystem` beside it in an outer diagram and connects them by port name: the
+station's `full_state` and `head_image` into the policy system, its `command` back into the
+station. The policy (scripted expert or VLA) runs in `PolicyCommandSystem`, a LeafSystem that
+reads the full plant state through a `SceneReader`, builds an `Observation` (proprioception,
+head camera on request, the instruction, and privileged object poses that only experts may
+use), and holds the command it returns. A `TaskMonitor` scores the milestones at 10 Hz and ends
+the episode when all three are reached (after a short settle) or when the robot falls.
 """
 
 from __future__ import annotations
@@ -14,19 +17,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import EventStatus, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
 from controllers.command import CommandLayout
 from controllers.controller import ControllerConfig
 
-from ..sim.bundle import SimBundle
-from ..sim.closed_loop import build_closed_loop, fall_monitor, initial_state, simulate
 from ..sim.plant import PlantConfig
+from ..sim.station import Station, StationConfig, fall_monitor, initial_state, make_station, simulate
 from ..sim.viz import MeshcatSession
 from .observation import proprioception
 from .oracle import oracle_state
-from .scene import PlacedObject, add_object, set_start_pose
 from .specs import SceneState, Scorer, TaskInstance, load_task, sample_instance
 
 COMMAND_PERIOD = 0.05       # s: the 20 Hz command stream
@@ -63,20 +64,21 @@ class TaskPolicy:
 
 
 class SceneReader:
-    """Reads object poses, grasp points and the pelvis from a plant state vector."""
+    """Reads object poses, grasp points and the pelvis of a station from a full plant state
+    vector (the station's `full_state`)."""
 
-    def __init__(self, bundle: SimBundle, placed: dict[str, PlacedObject]):
-        self.plant = bundle.handles.plant
+    def __init__(self, station: Station):
+        self.plant = station.handles.plant
         self.context = self.plant.CreateDefaultContext()
-        self.placed = {k: p for k, p in placed.items() if p.bodies}
-        self.robot = bundle.handles.robot
-        self.smap = bundle.handles.state_map
-        self.instance = bundle.handles.instance
+        self.placed = {k: p for k, p in station.objects.items() if p.bodies}
+        self.robot = station.handles.robot
+        self.smap = station.handles.state_map
+        self.instance = station.handles.instance
         spec = self.robot.spec
         self.grippers = {side: (self.plant.GetFrameByName(g.frame, self.instance), np.array(g.grasp_point))
                          for side, g in spec.grippers.items()}
         self.pelvis = self.plant.GetBodyByName(spec.base_body, self.instance)
-        self.z_nominal = bundle.controller.pelvis_z_nominal
+        self.z_nominal = station.controller.pelvis_z_nominal
 
     def read(self, x_full: np.ndarray, t: float) -> tuple[SceneState, np.ndarray, np.ndarray]:
         plant, ctx = self.plant, self.context
@@ -95,15 +97,31 @@ class SceneReader:
 
 
 class PolicyCommandSystem(LeafSystem):
-    """Calls the policy every 50 ms and holds its command; records the episode if asked."""
+    """Calls the policy every 50 ms and holds its command; records the episode if asked.
 
-    def __init__(self, policy: TaskPolicy, layout: CommandLayout, plant, image_shape, record: bool):
+    Args:
+        policy: what decides the command (reset by the caller before the run).
+        inst: the task instance (its instruction goes into every observation).
+        layout: the command layout.
+        reader: decodes the station's full plant state into the scene and the robot's (q, v).
+        image_shape: (width, height) of the head camera's image.
+        record: keep frames, states, actions, object poses and oracle states from
+            `policy.record_from` on.
+
+    Ports:
+        input  `full_state`: the station's `full_state` (robot and free objects).
+        input  `head_image`: the station's `head_image` (left unconnected without a camera).
+        output `command`: the held whole-body command, into the station's `command`.
+    """
+
+    def __init__(self, policy: TaskPolicy, inst: TaskInstance, layout: CommandLayout, reader: SceneReader,
+                 image_shape: tuple[int, int], record: bool):
         super().__init__()
         self.policy, self.layout, self.record = policy, layout, record
-        self.reader: SceneReader | None = None
-        self.instruction = ""
-        self.state_port = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
-        self.image_port = self.DeclareAbstractInputPort("head_rgba", AbstractValue.Make(ImageRgba8U(*image_shape)))
+        self.reader = reader
+        self.inst, self.instruction = inst, inst.instruction
+        self.state_port = self.DeclareVectorInputPort("full_state", reader.plant.num_multibody_states())
+        self.image_port = self.DeclareAbstractInputPort("head_image", AbstractValue.Make(ImageRgba8U(*image_shape)))
         self._cmd = self.DeclareDiscreteState(layout.nominal.copy())
         self.DeclarePeriodicDiscreteUpdateEvent(COMMAND_PERIOD, 0.0, self._update)
         self.DeclareStateOutputPort("command", self._cmd)
@@ -113,7 +131,6 @@ class PolicyCommandSystem(LeafSystem):
         self.actions: list[np.ndarray] = []
         self.object_poses: list[np.ndarray] = []
         self.oracle: list[np.ndarray] = []
-        self.inst: TaskInstance | None = None
         self.policy_wall_s: list[float] = []
         self.last_scene: SceneState | None = None
 
@@ -162,9 +179,9 @@ def object_pose_names(inst: TaskInstance) -> list[str]:
 class TaskMonitor:
     """Scores at 10 Hz inside the simulator monitor; stops on a fall or once all is done."""
 
-    def __init__(self, bundle: SimBundle, reader: SceneReader, scorer: Scorer, info: dict):
-        self.fall = fall_monitor(bundle, info)
-        self.plant = bundle.handles.plant
+    def __init__(self, station: Station, reader: SceneReader, scorer: Scorer, info: dict):
+        self.fall = fall_monitor(station, info)
+        self.plant = station.handles.plant
         self.reader, self.scorer, self.info = reader, scorer, info
         self.next_t = 0.0
         self.done_t: float | None = None
@@ -188,8 +205,12 @@ class TaskMonitor:
 
 @dataclass
 class EpisodeResult:
+    """One rollout: its summary, the root diagram (the station and the policy system) it ran in,
+    the station, the task instance, the policy system (its per-tick records) and the recording."""
+
     summary: dict
-    bundle: SimBundle
+    diagram: Diagram
+    station: Station
     instance: TaskInstance
     policy_system: PolicyCommandSystem
     recording: dict = field(default_factory=dict)
@@ -199,11 +220,11 @@ def success(summary: dict) -> bool:
     """An episode's success: every milestone reached (score 100) and no fall."""
     return summary.get("score", 0.0) >= 100.0 - 1e-6 and not summary.get("fell", False)
 
-def place_robot(x0: np.ndarray, bundle: SimBundle, start: tuple[float, float, float]) -> np.ndarray:
+def place_robot(x0: np.ndarray, station: Station, start: tuple[float, float, float]) -> np.ndarray:
     """Move the standing robot's floating base to (x, y, yaw) on the floor, keeping it at rest."""
     import pinocchio as pin
 
-    smap = bundle.handles.state_map
+    smap = station.handles.state_map
     q, v = smap.drake_to_pin(x0)
     x, y, yaw = start
     X_new = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaw), np.array([x, y, 0.0])) * pin.XYZQUATToSE3(q[:7])
@@ -219,52 +240,38 @@ def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = Fa
     names the solver of the whole-body QP."""
     spec = load_task(task)
     inst = sample_instance(spec, seed, ood)
-    placed: dict[str, PlacedObject] = {}
-
-    def add_scene(plant):
-        for name, X_WO in inst.poses.items():
-            placed[name] = add_object(plant, name, inst.models[name], X_WO)
-        return placed
-
-    systems = {}
-
-    def connect(builder, handles, source, sensor):
-        if sensor is not None:
-            builder.Connect(sensor.color_image_output_port(), source.image_port)
-        builder.Connect(handles.plant.get_state_output_port(), source.state_port)
-
-    def command_system(layout):
-        cam = _camera_shape(robot)
-        system = PolicyCommandSystem(policy, layout, systems["plant"], cam, record)
-        systems["policy"] = system
-        return system
-
     session = MeshcatSession(live=meshcat, record=record_html) if (meshcat or record_html) else None
-    bundle = _build(robot, command_system, add_scene, connect, systems, session,
-                    camera=record or _policy_wants_camera(policy), qp_solver=qp_solver)
-    system = systems["policy"]
-    system.instruction, system.inst = inst.instruction, inst
-    reader = SceneReader(bundle, placed)
-    system.reader = reader
-    policy.reset(inst, bundle.layout, bundle.handles.robot)
-    x0 = place_robot(initial_state(bundle.handles, seed), bundle, inst.robot_start)
+    config = StationConfig(robot=robot, plant=PlantConfig(), controller=ControllerConfig(qp_solver=qp_solver),
+                           objects=inst.scene_objects(), camera=record or _policy_wants_camera(policy))
+    station = make_station(config, meshcat=session)
+    reader = SceneReader(station)
+    camera = station.handles.robot.spec.camera
+    builder = DiagramBuilder()
+    builder.AddSystem(station.diagram)
+    system = builder.AddSystem(PolicyCommandSystem(policy, inst, station.layout, reader,
+                                                   (camera.width, camera.height), record))
+    builder.Connect(station.diagram.GetOutputPort("full_state"), system.state_port)
+    if station.camera is not None:
+        builder.Connect(station.diagram.GetOutputPort("head_image"), system.image_port)
+    builder.Connect(system.get_output_port(), station.diagram.GetInputPort("command"))
+    diagram = builder.Build()
+    policy.reset(inst, station.layout, station.handles.robot)
+    x0 = place_robot(initial_state(station.handles, seed), station, inst.robot_start)
     scorer = Scorer(inst)
     info: dict = {"fell": False}
-    monitor = TaskMonitor(bundle, reader, scorer, info)
+    monitor = TaskMonitor(station, reader, scorer, info)
     duration = float(duration if duration is not None else spec.duration)
-    starts = {name: p for name, p in placed.items() if p.bodies}
-    sim = simulate(bundle, x0, duration, realtime=meshcat, progress=progress, monitor=monitor, info=info,
-                   setup=lambda plant, ctx: [set_start_pose(plant, ctx, p) for p in starts.values()])
+    sim = simulate(diagram, station, x0, duration, realtime=meshcat, progress=progress, monitor=monitor, info=info)
     summary = {
         "task": task, "seed": seed, "ood": ood, "instruction": inst.instruction,
         **scorer.summary(), "fell": bool(info.get("fell")), "fall_time_s": info.get("fall_time_s"),
         "duration_s": sim["sim_time_s"], "wall_time_s": sim["wall_time_s"], "rtf": sim["rtf"],
-        "qp_failures": bundle.controller.qp.failures,
+        "qp_failures": station.controller.qp.failures,
         "policy_ms_mean": 1e3 * float(np.mean(system.policy_wall_s)) if system.policy_wall_s else None,
     }
     if session is not None and record_html:
         summary["record"] = str(session.save(record_html))
-    result = EpisodeResult(summary, bundle, inst, system)
+    result = EpisodeResult(summary, diagram, station, inst, system)
     if record:
         def stacked(rows: list, dtype=np.float32) -> np.ndarray:   # nothing recorded: zero rows
             return np.stack(rows).astype(dtype) if rows else np.zeros((0,), dtype)
@@ -278,22 +285,6 @@ def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = Fa
     return result
 
 
-def _camera_shape(robot: str) -> tuple[int, int]:
-    from ..sim.robots import load_robot_spec
-
-    cam = load_robot_spec(robot).camera
-    return cam.width, cam.height
-
-
 def _policy_wants_camera(policy: TaskPolicy) -> bool:
     return bool(getattr(policy, "uses_camera", False))
 
-
-def _build(robot, command_system, add_scene, connect, systems, session, camera, qp_solver) -> SimBundle:
-    def add_scene_and_keep(plant):
-        systems["plant"] = plant
-        return add_scene(plant)
-
-    return build_closed_loop(robot, command_system, plant_config=PlantConfig(), meshcat=session, camera=camera,
-                             add_scene=add_scene_and_keep, connect=connect,
-                             controller_config=ControllerConfig(qp_solver=qp_solver))

@@ -18,9 +18,10 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from controllers.robot_spec import SpecError
 from controllers.strict_yaml import read_yaml
 
+from ..sim.objects import ObjectModel, SceneObject
 from ..sim.paths import MODELS_DIR
 from ..sim.typed_yaml import given, load_typed
-from .scene import ObjectModel, get_object
+from .scene import get_object
 
 TASKS_DIR = MODELS_DIR / "tasks"
 LIFT_HEIGHT = 0.04         # m above the start height that counts as lifted
@@ -176,6 +177,10 @@ class TaskInstance:
     def surface_pose(self, name: str) -> RigidTransform:
         """X_WS: the item's frame lifted to its top surface."""
         return self.poses[name] @ RigidTransform([0, 0, self.models[name].surface])
+
+    def scene_objects(self) -> tuple[SceneObject, ...]:
+        """The station's scene of this instance: every item at its start pose, in file order."""
+        return tuple(SceneObject(name, self.models[name], X_WO) for name, X_WO in self.poses.items())
 
 
 def sample_instance(spec: TaskSpec, seed: int, ood: bool = False) -> TaskInstance:
