@@ -8,6 +8,7 @@ from __future__ import annotations
 import pytest
 
 from haf_drake.agents.experts import ScriptedExpert
+from haf_drake.experiments.rollouts import RolloutConfig, rollout_worker
 from haf_drake.tasks.rollout import run_task_episode
 from haf_drake.tasks.specs import task_names
 
@@ -22,10 +23,15 @@ def test_every_task_has_a_budget():
 
 @pytest.mark.parametrize("task", task_names())
 def test_expert_reaches_first_milestone(task):
-    result = run_task_episode(task, 0, ScriptedExpert(), duration=FIRST_MILESTONE_BY[task])
-    s = result.summary
+    """Through the evaluation's worker, so its row carries the coordination metrics too."""
+    s = rollout_worker(RolloutConfig(task, 0, duration=FIRST_MILESTONE_BY[task]))
     assert not s["fell"], s
     assert s["milestones"][0], s
+    reaches = s["coordination"]["reaches"]
+    if task != "clothes_retrieval":                                # whose first milestone is the squat
+        assert reaches, s["coordination"]                          # the grasp that made the milestone
+    for r in reaches:                                              # the expert reaches standing firmly
+        assert r["com_margin_min_m"] > 0.0 and r["base_drift_m"] < 0.1, r
 
 
 @pytest.mark.slow

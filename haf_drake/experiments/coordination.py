@@ -38,6 +38,8 @@ SMOOTHING_S = 0.25           # moving-average window of both speeds
 SOLE_ON_GROUND = 0.01        # m: a sole this close to the floor supports the robot
 HIGH_FREQUENCY_HZ = 2.0      # the commanded motions of a task live below it
 MAX_LAG_S = 3.0              # cross-correlation searched within +- this lag
+# The per-episode means an evaluation's task summary carries.
+HEADLINE = ("arm_lead_s", "base_drift_m", "waist_pitch_change_rad", "com_margin_min_m", "base_arm_xcorr")
 
 
 # -- signals (pure) ------------------------------------------------------------------------
@@ -216,7 +218,7 @@ class CoordinationMeter:
                "jerk_rms": {g: jerk_rms(action[:, idx], dt) for g, idx in self.joint_groups.items() if idx},
                "high_frequency_share": {g: high_frequency_share(action[:, idx], 1.0 / dt)
                                         for g, idx in self.joint_groups.items() if idx}}
-        for key in ("arm_lead_s", "base_drift_m", "waist_pitch_change_rad", "com_margin_min_m"):
+        for key in HEADLINE[:4]:
             vals = [r[key] for r in reaches if np.isfinite(r[key])]
             out[key] = float(np.mean(vals)) if vals else None
         return out

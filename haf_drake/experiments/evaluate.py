@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..agents.registry import make_policy
+from .coordination import HEADLINE as COORDINATION_HEADLINE
 from .executor import is_error, run_map
 from .report import mean_of, success_interval, write_jsonl
 from .rollouts import RolloutConfig, rollout_worker
@@ -56,7 +57,9 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
                                         for k in range(3)],
                     "duration_s": mean_of(r.get("duration_s") for r in rs),
                     "closest_grasp_m": mean_of(r.get("closest_grasp_m") for r in rs),
-                    "jerk_rms": mean_of(r.get("jerk_rms") for r in rs)}
+                    "jerk_rms": mean_of(r.get("jerk_rms") for r in rs),
+                    "coordination": {k: mean_of((r.get("coordination") or {}).get(k) for r in rs)
+                                     for k in COORDINATION_HEADLINE}}
     average = float(np.mean([v["score"] for v in table.values()])) if table else 0.0
     return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "execute": execute,
             "samples": samples,

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..agents.registry import make_policy
 
 
@@ -51,6 +53,20 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     events = getattr(policy, "events", None)
     if events is not None:
         out["expert_events"] = [[t, what, details] for t, what, details in events]
+    if cfg.takeover_at is None and result.policy_system.states:
+        out["coordination"] = episode_coordination(result)
     if cfg.record:
         out["recording"] = result.recording
     return out
+
+
+def episode_coordination(result) -> dict:
+    """Whole-body coordination metrics (:mod:`.coordination`) of a finished episode's trace."""
+    from ..tasks.observation import proprio_names
+    from ..tasks.rollout import object_pose_names
+    from .coordination import CoordinationMeter
+
+    robot, system = result.station.handles.robot, result.policy_system
+    meter = CoordinationMeter(robot, proprio_names(robot), [c.name for c in robot.spec.channels],
+                              object_pose_names(result.instance))
+    return meter(np.stack(system.states), np.stack(system.actions), np.stack(system.object_poses))

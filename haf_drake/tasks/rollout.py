@@ -105,8 +105,8 @@ class PolicyCommandSystem(LeafSystem):
         layout: the command layout.
         reader: decodes the station's full plant state into the scene and the robot's (q, v).
         image_shape: (width, height) of the head camera's image.
-        record: keep frames, states, actions, object poses and oracle states from
-            `policy.record_from` on.
+        record: also keep frames and oracle states (states, actions and object poses are kept
+            from `policy.record_from` on in any case).
 
     Ports:
         input  `full_state`: the station's `full_state` (robot and free objects).
@@ -148,13 +148,16 @@ class PolicyCommandSystem(LeafSystem):
         self.policy_wall_s.append(time.perf_counter() - t0)
         discrete_state.set_value(self._cmd, cmd)
         self.last_scene = scene
-        if recording:
-            self.frames.append(image)
+        if t >= self.policy.record_from - 1e-9:
+            # The trace (states, actions, poses: a few hundred kB an episode) is always kept, for
+            # the episode's coordination metrics; frames and oracle states only when recording.
             self.states.append(obs.state)
             # DART: a noisy expert executes `cmd` but labels the step with its clean command.
             label = getattr(self.policy, "last_label", None)
             self.actions.append(np.asarray(cmd if label is None else label, np.float32))
             self.object_poses.append(_flat_poses(scene))
+        if recording:
+            self.frames.append(image)
             self.oracle.append(oracle_state(self.inst, scene))
         self.tick += 1
 
