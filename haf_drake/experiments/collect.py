@@ -129,6 +129,6 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
                 progress=progress, desc=f"collect {task}", on_result=on_result)
     rows = list(attempted.values())
     return {"task": task, "out": str(out), "kept": len(kept), "requested": episodes, "attempted": len(rows),
-            "success_rate": float(np.mean([r["score"] >= 100 for r in rows])) if rows else None,
+            "success_rate": float(np.mean([success(r) for r in rows])) if rows else None,
             "wall_time_s": time.perf_counter() - t0,                  # this call, all workers together
             "rollout_time_s": float(sum(r["wall_time_s"] for r in rows)) if rows else 0.0}  # every attempt, summed

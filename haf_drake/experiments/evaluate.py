@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..agents.registry import make_policy
+from ..tasks.rollout import success
 from .coordination import HEADLINE as COORDINATION_HEADLINE
 from .executor import is_error, run_map
 from .report import mean_of, success_interval, write_jsonl
@@ -47,7 +48,7 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
     table = {}
     for t in tasks:
         rs = [r for r in rollouts if r["task"] == t]
-        wins = int(sum(r["score"] >= 100 for r in rs))
+        wins = int(sum(success(r) for r in rs))     # the one definition: all milestones, no fall
         table[t] = {"score": float(np.mean([r["score"] for r in rs])),
                     "success": wins, "rollouts": len(rs), "success_rate": wins / len(rs) if rs else None,
                     "success_ci95": success_interval(wins, len(rs)),
