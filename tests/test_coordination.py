@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
+from haf_drake.agents.vla_policy import command_jerk
 from haf_drake.experiments.coordination import (
     CoordinationMeter,
     cross_correlation_peak,
     high_frequency_share,
-    jerk_rms,
     last_rise_before,
     last_stop_before,
     smoothed,
@@ -42,7 +42,7 @@ def test_spectrum_jerk_and_cross_correlation():
     assert high_frequency_share(np.sin(2 * np.pi * 0.5 * t), 1 / DT) < 0.01
     assert high_frequency_share(np.sin(2 * np.pi * 5.0 * t), 1 / DT) > 0.99
     assert high_frequency_share(np.zeros(100), 1 / DT) is None
-    assert jerk_rms(t ** 3, DT) == pytest.approx(6.0, rel=1e-6)       # d3/dt3 t^3 = 6
+    assert command_jerk((t ** 3)[:, None], [0], DT)["jerk_rms"] == pytest.approx(6.0, rel=1e-6)   # d3/dt3 t^3 = 6
     a = np.exp(-((t - 8.0) / 0.5) ** 2)
     b = np.exp(-((t - 9.0) / 0.5) ** 2)                                # b is a, one second later
     rho, lag = cross_correlation_peak(a, b, DT)

@@ -29,6 +29,7 @@ from scipy.spatial import ConvexHull
 
 from controllers.model import RobotModel
 
+from ..agents.vla_policy import command_jerk
 from ..tasks.rollout import COMMAND_PERIOD
 from .open_loop import gripper_switches
 
@@ -38,8 +39,9 @@ SMOOTHING_S = 0.25           # moving-average window of both speeds
 SOLE_ON_GROUND = 0.01        # m: a sole this close to the floor supports the robot
 HIGH_FREQUENCY_HZ = 2.0      # the commanded motions of a task live below it
 MAX_LAG_S = 3.0              # cross-correlation searched within +- this lag
-# The per-episode means an evaluation's task summary carries.
-HEADLINE = ("arm_lead_s", "base_drift_m", "waist_pitch_change_rad", "com_margin_min_m", "base_arm_xcorr")
+REACH_MEANS = ("arm_lead_s", "base_drift_m", "waist_pitch_change_rad", "com_margin_min_m")   # over an episode's reaches
+# The per-episode figures an evaluation's task summary averages.
+HEADLINE = REACH_MEANS + ("base_arm_xcorr",)
 
 
 # -- signals (pure) ------------------------------------------------------------------------
@@ -100,14 +102,6 @@ def high_frequency_share(x: np.ndarray, fs: float, f_cut: float = HIGH_FREQUENCY
     if total <= 1e-20:
         return None
     return float(p[f > f_cut].sum() / total)
-
-
-def jerk_rms(x: np.ndarray, dt: float) -> float | None:
-    """RMS of the third finite difference of a (T, D) command trajectory (units / s^3)."""
-    x = np.asarray(x, float).reshape(len(x), -1)
-    if len(x) < 4:
-        return None
-    return float(np.sqrt(np.mean((np.diff(x, n=3, axis=0) / dt**3) ** 2)))
 
 
 def cross_correlation_peak(a: np.ndarray, b: np.ndarray, dt: float,
@@ -213,12 +207,12 @@ class CoordinationMeter:
             })
         arm_speed_all = smoothed(speed(action[:, self.joint_groups["manip"]], dt), win)
         rho, lag = cross_correlation_peak(base_speed, arm_speed_all, dt)
+        groups = {g: idx for g, idx in self.joint_groups.items() if idx}
         out = {"reaches": reaches,
                "base_arm_xcorr": rho, "base_arm_xcorr_lag_s": lag,
-               "jerk_rms": {g: jerk_rms(action[:, idx], dt) for g, idx in self.joint_groups.items() if idx},
-               "high_frequency_share": {g: high_frequency_share(action[:, idx], 1.0 / dt)
-                                        for g, idx in self.joint_groups.items() if idx}}
-        for key in HEADLINE[:4]:
+               "jerk_rms": {g: command_jerk(action, idx, dt)["jerk_rms"] for g, idx in groups.items()},
+               "high_frequency_share": {g: high_frequency_share(action[:, idx], 1.0 / dt) for g, idx in groups.items()}}
+        for key in REACH_MEANS:
             vals = [r[key] for r in reaches if np.isfinite(r[key])]
             out[key] = float(np.mean(vals)) if vals else None
         return out
