@@ -19,7 +19,6 @@ files no episode row references, so an interrupted run leaves only complete epis
 from __future__ import annotations
 
 import json
-import os
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Iterable
@@ -28,6 +27,8 @@ import av
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from .atomic import TMP_SUFFIX, write_atomic, write_text_atomic
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000
@@ -52,28 +53,12 @@ class DatasetMismatch(DatasetError, ValueError):
 # ---------------------------------------------------------------- files
 
 
-def _commit(tmp: Path, path: Path) -> None:
-    """fsync ``tmp`` and rename it onto ``path`` (atomic on POSIX)."""
-    with open(tmp, "rb+") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _tmp(path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return path.with_name(path.name + ".tmp")
-
-
 def write_json(path: Path, obj: Any) -> None:
-    tmp = _tmp(path)
-    tmp.write_text(json.dumps(obj, indent=2))
-    _commit(tmp, path)
+    write_text_atomic(path, json.dumps(obj, indent=2))
 
 
 def write_parquet(path: Path, table: pa.Table) -> None:
-    tmp = _tmp(path)
-    pq.write_table(table, tmp)
-    _commit(tmp, path)
+    write_atomic(path, lambda tmp: pq.write_table(table, tmp))
 
 
 def read_json(path: Path) -> dict:
@@ -125,18 +110,18 @@ def encoder_options(encoder: str, height: int, width: int, fps: int) -> dict[str
 
 
 def encode_video(path: Path, frames: np.ndarray, fps: int, encoder: str) -> None:
-    """Write uint8 (T,H,W,3) RGB frames to an mp4 at ``path`` (via a temporary file)."""
-    tmp = _tmp(path)
-    with av.open(str(tmp), "w", format="mp4") as out:
-        h, w = frames.shape[1:3]
-        stream = out.add_stream(encoder, rate=fps, options=encoder_options(encoder, h, w, fps))
-        stream.height, stream.width, stream.pix_fmt = h, w, "yuv420p"
-        for i, rgb in enumerate(frames):
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
-            frame.pts, frame.time_base = i, Fraction(1, fps)
-            out.mux(stream.encode(frame))
-        out.mux(stream.encode())
-    _commit(tmp, path)
+    """Write uint8 (T,H,W,3) RGB frames to an mp4 at ``path`` (atomically)."""
+    def write(tmp: Path) -> None:
+        with av.open(str(tmp), "w", format="mp4") as out:
+            h, w = frames.shape[1:3]
+            stream = out.add_stream(encoder, rate=fps, options=encoder_options(encoder, h, w, fps))
+            stream.height, stream.width, stream.pix_fmt = h, w, "yuv420p"
+            for i, rgb in enumerate(frames):
+                frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+                frame.pts, frame.time_base = i, Fraction(1, fps)
+                out.mux(stream.encode(frame))
+            out.mux(stream.encode())
+    write_atomic(path, write)
 
 
 def video_frame_count(path: Path) -> int:
@@ -355,7 +340,7 @@ class LeRobotWriter:
         references (left by an interrupted :meth:`add_episode`)."""
         refs = {p for r in self._episodes for p in self._paths(r["episode_index"]).values()}
         owned = [self.root / sub for sub in ("data", "videos", "meta/episodes")]
-        for p in [*(self.root / "meta").rglob("*.tmp"), *(q for d in owned for q in d.rglob("*"))]:
+        for p in [*(self.root / "meta").rglob(f"*{TMP_SUFFIX}"), *(q for d in owned for q in d.rglob("*"))]:
             if p.is_file() and p not in refs:
                 p.unlink()
 

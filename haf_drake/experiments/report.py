@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from policies.atomic import write_text_atomic
 
 
 def _clean(obj: Any) -> Any:
@@ -27,13 +28,8 @@ WRITTEN_BY = "written_by"      # the subcommand a result came from: "haf-drake e
 
 
 def write_text(path: str | Path, text: str) -> None:
-    """Write `text` to `path` atomically: a temporary file renamed over it, so that a crash
-    leaves the old content or the new, never part of it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f"{path.suffix}.{os.getpid()}.tmp")     # processes sharing OUT never collide
-    tmp.write_text(text)
-    tmp.replace(path)
+    """Write `text` to `path` atomically (`policies.atomic`)."""
+    write_text_atomic(path, text)
 
 
 def write_json(path: str | Path | None, data: dict, kind: str | None = None) -> None:

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from policies.atomic import write_atomic
+
 from ..agents.steered import SteeredVLAPolicy, load_vla
 
 METHODS = ("haf-steer", "dsrl", "noise-bc")
@@ -177,9 +179,9 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
         """The state file is the commit point: weights and meta go first (a state always has them),
         episodes.jsonl after; a resumed run rewrites both from its state."""
         save_steer_run(out, agent, codec, meta)
-        torch.save({**agent.full_state_dict(), "online": online.state_dict(), "offline": offline.state_dict(),
-                    "episodes_done": done_eps, "bc_loss": bc_loss}, out / (STATE_FILE + ".tmp"))
-        (out / (STATE_FILE + ".tmp")).replace(out / STATE_FILE)
+        state = {**agent.full_state_dict(), "online": online.state_dict(), "offline": offline.state_dict(),
+                 "episodes_done": done_eps, "bc_loss": bc_loss}
+        write_atomic(out / STATE_FILE, lambda tmp: torch.save(state, tmp))
         write_jsonl(out / EPISODES_FILE, done_eps)
 
     checkpoint()

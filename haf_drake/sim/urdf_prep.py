@@ -14,11 +14,11 @@ The converted meshes are licensed CC BY-NC-ND with the robot: they stay in the c
 from __future__ import annotations
 
 import hashlib
-import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from controllers.robot_spec import RobotSpec
+from policies.atomic import write_atomic
 
 from .paths import cache_dir, example_robot_data_dir
 
@@ -47,9 +47,7 @@ def _mesh_to_obj(mesh_path: Path, out_dir: Path, robots_dir: Path) -> Path:
 
         out.parent.mkdir(parents=True, exist_ok=True)
         mesh = trimesh.load(mesh_path, force="mesh")
-        tmp = out.with_suffix(f".{os.getpid()}.tmp.obj")  # per process: parallel runs may race here
-        mesh.export(tmp, file_type="obj", include_normals=True)
-        tmp.replace(out)
+        write_atomic(out, lambda tmp: mesh.export(tmp, file_type="obj", include_normals=True), fsync=False)
     return out
 
 
@@ -188,7 +186,5 @@ def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True, variant: str =
             links[finger].append(_collision(f"{finger}_pad", xyz, box, FINGER_FRICTION))
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(f".{os.getpid()}.tmp")
-    tree.write(tmp, encoding="unicode", xml_declaration=True)
-    tmp.replace(out)
+    write_atomic(out, lambda tmp: tree.write(tmp, encoding="unicode", xml_declaration=True), fsync=False)
     return out

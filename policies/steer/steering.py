@@ -14,13 +14,13 @@ and robot, refusing one made for another.
 from __future__ import annotations
 
 import hashlib
-import os
 from typing import Any, Iterable, Mapping
 
 import numpy as np
 import torch
 from torch import nn
 
+from ..atomic import write_atomic
 from ..backbone import Obs, as_batch_obs
 from ..checkpoint import CheckpointMismatch
 from .inversion import invert_chunks
@@ -189,17 +189,10 @@ def save_steer_run(path, agent: SpectralSAC, codec: SpectralCodec | DSRLCodec,
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     weights = {k: v.detach().contiguous() for k, v in agent.state_dict().items()}
-    _replace(path / STEER_WEIGHTS, lambda tmp: save_file(weights, str(tmp)))
+    write_atomic(path / STEER_WEIGHTS, lambda tmp: save_file(weights, str(tmp)))
     doc = {**dict(meta), "codec": codec.to_dict(), "sac_config": dataclasses.asdict(agent.cfg),
            "obs_dim": agent.obs_dim, "act_dim": agent.act_dim}
-    _replace(path / STEER_META, lambda tmp: tmp.write_text(json.dumps(doc, indent=2)))
-
-
-def _replace(path, write) -> None:
-    """`write` a temporary file beside `path`, then rename it over `path` (atomic)."""
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
+    write_atomic(path / STEER_META, lambda tmp: tmp.write_text(json.dumps(doc, indent=2)))
 
 
 def load_steer_run(path, vla: nn.Module, robot: str | None = None):
