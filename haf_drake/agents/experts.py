@@ -16,6 +16,7 @@ from controllers.arm_ik import ArmIK, front_grasp_rotation
 from controllers.command import CommandLayout
 from controllers.rotations import wrap_angle, yaw_of
 
+from ..sim.sources import COMMAND_PERIOD
 from ..tasks.observation import base_yaw
 from ..tasks.rollout import Observation, TaskPolicy
 from ..tasks.specs import TaskInstance
@@ -169,7 +170,7 @@ class ScriptedExpert(TaskPolicy):
 
     # -- primitives (generators: one yield per 50 ms tick)
     def wait(self, seconds: float):
-        for _ in range(max(1, int(round(seconds / 0.05)))):
+        for _ in range(max(1, int(round(seconds / COMMAND_PERIOD)))):
             yield
 
     def walk_to(self, x: float, y: float, yaw: float, *, tol: float = 0.03, tol_yaw: float = 0.03,
@@ -188,7 +189,7 @@ class ScriptedExpert(TaskPolicy):
 
         def drive(vx: float, vy: float, yaw_rate: float) -> None:   # the head keeps to the gaze target
             self.set(walk=1.0, vx=vx, vy=vy, yaw_rate=yaw_rate)
-            self.heading += yaw_rate * 0.05
+            self.heading += yaw_rate * COMMAND_PERIOD
 
         def errors():
             d = goal - self.xy
@@ -264,7 +265,8 @@ class ScriptedExpert(TaskPolicy):
         pan = float(np.clip(pan, lo[i_pan], hi[i_pan]))
 
         def toward(current: float, goal: float) -> float:
-            return current + float(np.clip(0.05 / HEAD_TAU * (goal - current), -HEAD_RATE * 0.05, HEAD_RATE * 0.05))
+            most = HEAD_RATE * COMMAND_PERIOD                # rad a command may turn the head
+            return current + float(np.clip(COMMAND_PERIOD / HEAD_TAU * (goal - current), -most, most))
 
         self.cmd[i_pan] = toward(self.cmd[i_pan], pan)
         self.cmd[i_tilt] = toward(self.cmd[i_tilt], tilt)
@@ -297,10 +299,10 @@ class ScriptedExpert(TaskPolicy):
             yield
         starts = {s: self._hand(s).copy() for s in goals}
         length = max(float(np.linalg.norm(np.asarray(g) - starts[s])) for s, g in goals.items())
-        steps = max(2, int(np.ceil(length / speed / 0.05)))
+        steps = max(2, int(np.ceil(length / speed / COMMAND_PERIOD)))
         yaw = self.yaw
         a, stalled = 0.0, 0
-        for _ in range(4 * steps + int(settle / 0.05)):
+        for _ in range(4 * steps + int(settle / COMMAND_PERIOD)):
             # A hand that lags its path by more than BLOCKED_LAG is caught on something: hold
             # the path there (pushing on would shove the robot) and give up after a while.
             lag = max(float(np.linalg.norm(self._hand(s) - ((1 - a) * starts[s] + a * np.asarray(g))))
@@ -313,7 +315,7 @@ class ScriptedExpert(TaskPolicy):
                 a = min(1.0, a + 1.0 / steps)
                 if a >= 1.0:
                     stalled -= 1                       # settling at the goal
-                    if stalled < -int(settle / 0.05):
+                    if stalled < -int(settle / COMMAND_PERIOD):
                         break
             for side, goal in goals.items():
                 self._ik_to(side, (1 - a) * starts[side] + a * np.asarray(goal), yaw, down)

@@ -14,8 +14,9 @@ import math
 
 import numpy as np
 
+from ..sim.sources import COMMAND_PERIOD
 from ..tasks.oracle import ORACLE_KEY, ORACLE_NAMES, oracle_state
-from ..tasks.rollout import COMMAND_PERIOD, Observation, TaskPolicy
+from ..tasks.rollout import Observation, TaskPolicy
 
 
 def parse_latency(text: str | float) -> str | float:

@@ -13,13 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from ..agents.registry import make_policy
+from ..sim.sources import COMMAND_PERIOD
 from ..tasks.oracle import ORACLE_KEY, ORACLE_NAMES
 from ..tasks.rollout import success
 from .executor import is_error, run_map
 from .report import write_jsonl
 from .rollouts import RolloutConfig, rollout_worker
 
-FPS = 20
+FPS = round(1 / COMMAND_PERIOD)     # frames a second: one per command
 EVAL_SEEDS = range(100, 200)            # held out for evaluation: never collected into a dataset
 
 

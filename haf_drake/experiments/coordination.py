@@ -30,7 +30,7 @@ from scipy.spatial import ConvexHull
 from controllers.model import RobotModel
 
 from ..agents.vla_policy import command_jerk
-from ..tasks.rollout import COMMAND_PERIOD
+from ..sim.sources import COMMAND_PERIOD
 from .open_loop import gripper_switches
 
 BASE_STOPPED = 0.05          # m/s: below this (smoothed) planar speed the base stands

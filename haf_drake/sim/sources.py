@@ -30,19 +30,22 @@ class Push:
             raise SpecError(f"duration: {self.duration:g} s needs to be > 0")
 
 
+COMMAND_PERIOD = 0.05       # s: the whole-body command stream runs at 20 Hz (the one home of that fact)
+
+
 class ScriptedCommandSource(LeafSystem):
     """Samples `script(t)` at the command rate and holds it (the 20 Hz command stream).
 
     Args:
         script: time -> whole-body command vector.
         dim: command dimension.
-        period: command period in seconds (0.05 for 20 Hz).
+        period: command period in seconds (default `COMMAND_PERIOD`).
 
     Ports:
         output `command`: the held command vector.
     """
 
-    def __init__(self, script: Callable[[float], np.ndarray], dim: int, period: float = 0.05):
+    def __init__(self, script: Callable[[float], np.ndarray], dim: int, period: float = COMMAND_PERIOD):
         super().__init__()
         self.script = script
         self._cmd = self.DeclareDiscreteState(np.asarray(script(0.0), dtype=float))

@@ -32,10 +32,11 @@ from controllers.controller import ControllerConfig
 from ..sim.camera import rgb_array
 from ..sim.plant import PlantConfig
 from ..sim.robots import controller_model, load_robot_spec
+from ..sim.sources import COMMAND_PERIOD
 from ..sim.station import StationConfig, initial_state, make_station
 from .observation import proprio_names, proprioception
 from .oracle import ORACLE_NAMES, oracle_state
-from .rollout import COMMAND_PERIOD, SceneReader, TaskMonitor, place_robot
+from .rollout import SceneReader, TaskMonitor, place_robot
 from .specs import Scorer, load_task, sample_instance
 
 ENV_ID = "HafDrake-v0"

@@ -24,13 +24,13 @@ from controllers.command import CommandLayout
 from controllers.controller import ControllerConfig
 
 from ..sim.plant import PlantConfig
+from ..sim.sources import COMMAND_PERIOD
 from ..sim.station import Station, StationConfig, fall_monitor, initial_state, make_station, simulate
 from ..sim.viz import MeshcatSession
 from .observation import proprioception
 from .oracle import oracle_state
 from .specs import SceneState, Scorer, TaskInstance, load_task, sample_instance
 
-COMMAND_PERIOD = 0.05       # s: the 20 Hz command stream
 SCORE_PERIOD = 0.1
 SETTLE_AFTER_DONE = 1.0     # s simulated after the last milestone
 
