@@ -51,8 +51,6 @@ class ScriptedExpert(TaskPolicy):
     `resume` (expert takeover): take the task over mid-episode with that many milestones already
     reached, from the state the robot is in (see :func:`resume_script`)."""
 
-    uses_camera = False
-
     def __init__(self, noise: float = 0.0, seed: int = 0, resume: int | None = None):
         self.noise = float(noise)
         self.seed = seed

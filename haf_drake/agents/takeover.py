@@ -76,6 +76,5 @@ class TakeoverPolicy(TaskPolicy):
         return [] if self.expert is None else self.expert.events
 
     def episode_stats(self) -> dict:
-        stats = self.learner.episode_stats() if hasattr(self.learner, "episode_stats") else {}
-        return {**stats, "switch_t": self.switch_t, "taken_over": self.expert is not None,
+        return {**self.learner.episode_stats(), "switch_t": self.switch_t, "taken_over": self.expert is not None,
                 "milestones_at_switch": self.milestones_at_switch, "takeover_refused": self.refused}

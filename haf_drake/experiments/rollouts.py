@@ -48,11 +48,9 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     out = dict(result.summary, policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency,
                qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples,
                time_limit_s=cfg.duration)
-    if hasattr(policy, "episode_stats"):
-        out.update(policy.episode_stats())
-    events = getattr(policy, "events", None)
-    if events is not None:
-        out["expert_events"] = [[t, what, details] for t, what, details in events]
+    out.update(policy.episode_stats())
+    if policy.events is not None:
+        out["expert_events"] = [[t, what, details] for t, what, details in policy.events]
     if cfg.takeover_at is None and result.policy_system.states:
         out["coordination"] = episode_coordination(result)
     if cfg.record:

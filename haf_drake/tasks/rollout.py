@@ -48,10 +48,25 @@ class Observation:
 
 
 class TaskPolicy:
-    """What a policy implements to drive a task rollout. A recorded rollout keeps the ticks
-    from `record_from` (simulated seconds) on."""
+    """What a policy implements to drive a task rollout: `reset`, `act` and, where it reads the
+    head image, `wants_image`. The optional features are declared here with their defaults, so
+    the rollout reads them by name:
+
+    * `record_from`: simulated seconds from which a recorded rollout keeps its ticks.
+    * `uses_camera`: the policy reads the head image (the station then renders it).
+    * `last_label`: the command a dataset records for the last tick where it is not the one
+      executed (DART: the clean command under the noisy one); None: the executed one.
+    * `events`: the script's timeline, (t, what, details) tuples; None for a policy without one.
+    * `episode_stats()`: per-episode figures added to the rollout's row.
+    """
 
     record_from: float = 0.0
+    uses_camera: bool = False
+    last_label: np.ndarray | None = None
+    events: list[tuple[float, str, dict]] | None = None
+
+    def episode_stats(self) -> dict:
+        return {}
 
     def reset(self, inst: TaskInstance, layout: CommandLayout, robot) -> None:
         raise NotImplementedError
@@ -153,7 +168,7 @@ class PolicyCommandSystem(LeafSystem):
             # the episode's coordination metrics; frames and oracle states only when recording.
             self.states.append(obs.state)
             # DART: a noisy expert executes `cmd` but labels the step with its clean command.
-            label = getattr(self.policy, "last_label", None)
+            label = self.policy.last_label
             self.actions.append(np.asarray(cmd if label is None else label, np.float32))
             self.object_poses.append(_flat_poses(scene))
         if recording:
@@ -245,7 +260,7 @@ def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = Fa
     inst = sample_instance(spec, seed, ood)
     session = MeshcatSession(live=meshcat, record=record_html) if (meshcat or record_html) else None
     config = StationConfig(robot=robot, plant=PlantConfig(), controller=ControllerConfig(qp_solver=qp_solver),
-                           objects=inst.scene_objects(), camera=record or _policy_wants_camera(policy))
+                           objects=inst.scene_objects(), camera=record or policy.uses_camera)
     station = make_station(config, meshcat=session)
     reader = SceneReader(station)
     camera = station.handles.robot.spec.camera
@@ -286,8 +301,3 @@ def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = Fa
             "oracle": stacked(system.oracle),
         }
     return result
-
-
-def _policy_wants_camera(policy: TaskPolicy) -> bool:
-    return bool(getattr(policy, "uses_camera", False))
-
