@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import asdict
 from pathlib import Path
 
@@ -12,8 +13,19 @@ from ..agents.registry import make_policy
 from ..tasks.rollout import success
 from .coordination import HEADLINE as COORDINATION_HEADLINE
 from .executor import is_error, run_map
+from .recipe import Recipe
 from .report import mean_of, success_interval, write_jsonl
 from .rollouts import RolloutConfig, rollout_worker
+
+log = logging.getLogger(__name__)
+ROW_DEFAULTS = {"latency": "none", "qp_solver": "osqp", "execute": 40, "samples": 1}  # rows before each was kept
+
+
+def eval_recipe(policy: str, *, ood: bool, steer: str | None, latency: str | float, duration: float | None,
+                qp_solver: str, execute: int, samples: int) -> Recipe:
+    """The settings an evaluation's rollouts share, under the names its rows record them."""
+    return Recipe({"policy": policy, "ood": ood, "steer": steer, "latency": latency, "time_limit_s": duration,
+                   "qp_solver": qp_solver, "execute": execute, "samples": samples}, defaults=ROW_DEFAULTS)
 
 
 def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = False, robot: str = "talos",
@@ -29,10 +41,13 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
     configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot, steer=steer, latency=latency,
                              duration=duration, qp_solver=qp_solver, execute=execute, samples=samples)
                for t in tasks for s in seeds]
-    done = {(r["task"], r["seed"]): r for r in finished or [] if "error" not in r and r.get("policy") == policy
-            and r.get("ood") == ood and r.get("steer") == steer and r.get("latency", "none") == latency
-            and r.get("time_limit_s") == duration and r.get("qp_solver", "osqp") == qp_solver
-            and r.get("execute", 40) == execute and r.get("samples", 1) == samples}
+    recipe = eval_recipe(policy, ood=ood, steer=steer, latency=latency, duration=duration, qp_solver=qp_solver,
+                         execute=execute, samples=samples)
+    done = {(r["task"], r["seed"]): r for r in finished or [] if "error" not in r and recipe.matches(r)}
+    other = [r for r in finished or [] if "error" not in r and not recipe.matches(r)]
+    if other:
+        log.warning("%d finished rollouts were made with %s, not this evaluation's setting: they are rerun",
+                    len(other), recipe.compare(recipe.read(other[0])))
     todo = [c for c in configs if (c.task, c.seed) not in done]
     results = dict(zip(todo, run_map(rollout_worker, todo, backend=backend, workers=workers, ray_address=ray_address,
                                      progress=progress, desc=f"eval {policy}", on_result=on_result)))

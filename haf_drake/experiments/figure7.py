@@ -12,6 +12,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from .recipe import Recipe
 from .report import write_json
 from .steer_loop import ONLINE_METHODS, check_recipe, demo_recipe, steer, steer_summary
 
@@ -183,8 +184,9 @@ def _write_merged(out: Path, rows: list[dict], missing: list[str], seeds: list[i
     with open(out / ".figure7.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         old = json.loads(path.read_text()) if path.exists() else {}
-        old_recipe = old.get("recipe", {**LEGACY_RECIPE, "online_episodes": old.get("online_episodes_planned")})
-        if old.get("seeds") != seeds or old_recipe != recipe:
+        asked = Recipe(recipe, defaults=LEGACY_RECIPE)
+        made = old.get("recipe", {"online_episodes": old.get("online_episodes_planned")})
+        if old.get("seeds") != seeds or not asked.matches(made):
             old = {}
         mine = {_slug(r) for r in rows}
         kept = [r for r in old.get("cells", [])

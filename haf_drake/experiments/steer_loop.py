@@ -27,6 +27,7 @@ import numpy as np
 from policies.atomic import write_atomic
 
 from ..agents.steered import SteeredVLAPolicy, load_vla
+from .recipe import Recipe
 
 METHODS = ("haf-steer", "dsrl", "noise-bc")
 ONLINE_METHODS = ("haf-steer", "dsrl")          # the methods that run online episodes after BC
@@ -67,18 +68,14 @@ def check_recipe(meta: dict, expect: dict, run: Path) -> None:
     """Refuse to resume (or reuse) a steer run made with other settings. Runs from before a
     setting was recorded had its default (`RECIPE_DEFAULTS`), and read one demonstration folder
     (which one was not recorded); demonstration folders compare as resolved paths."""
-    for key, value in expect.items():
-        made = meta.get(key, RECIPE_DEFAULTS.get(key))
-        if key == "demonstrations":
-            if made is None and len(value) == 1:
-                continue
-            same = made is not None and [Path(p).resolve() for p in made] == [Path(p).resolve() for p in value]
-        else:
-            same = made == value
-        if not same:
-            raise ValueError(f"steer run {run} was made with {key}="
-                             f"{'one unrecorded folder' if made is None and key == 'demonstrations' else repr(made)}, "
-                             f"this command asks for {value!r}; use another --out or --restart")
+    if "demonstrations" not in meta and len(expect.get("demonstrations", ())) == 1:
+        expect = {k: v for k, v in expect.items() if k != "demonstrations"}
+    recipe = Recipe(expect, defaults=RECIPE_DEFAULTS, paths=("demonstrations",))
+    diff = recipe.compare(recipe.read(meta))
+    if diff is not None:
+        made = "demonstrations=one unrecorded folder" if diff.key == "demonstrations" and diff.made is None else diff
+        raise ValueError(f"steer run {run} was made with {made}, this command asks for {diff.asked!r}; "
+                         "use another --out or --restart")
 
 
 def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | Path | list | None = None,
