@@ -148,7 +148,7 @@ def gaze_report(task: str, seed: int, upto: str = "place"):
 
 def _check(task: str, seed: int, upto: str = "place") -> None:
     rows, summary, _ = gaze_report(task, seed, upto)
-    assert not summary["fell"], summary
+    assert not summary.fell, summary
     kinds = {"pick", "pick head"} | (set() if upto == "pick" else {"place", "place head"})
     assert {kind for kind, *_ in rows} == kinds, rows
     hidden = [r for r in rows if not r[2]]

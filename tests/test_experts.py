@@ -38,7 +38,7 @@ def test_expert_reaches_first_milestone(task):
 @pytest.mark.parametrize("task", task_names())
 def test_expert_completes_task(task):
     s = run_task_episode(task, 1, ScriptedExpert()).summary
-    assert not s["fell"] and s["score"] == 100.0, s
+    assert not s.fell and s.score == 100.0 and s.success, s
 
 
 def test_dart_noise_labels_clean_commands():

@@ -82,4 +82,4 @@ def test_the_expert_finishes_what_it_takes_over_holding_the_item():
     the toy and puts it in the box."""
     policy = TakeoverPolicy(ScriptedExpert(seed=0), 24.0)     # held at 16.6 s, at the box at 32.2 s
     s = run_task_episode("toy_storage", 0, policy).summary
-    assert policy.milestones_at_switch >= 1 and s["score"] == 100.0 and not s["fell"]
+    assert policy.milestones_at_switch >= 1 and s.score == 100.0 and not s.fell

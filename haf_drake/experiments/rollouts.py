@@ -45,7 +45,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
         policy = TakeoverPolicy(learner, cfg.takeover_at, noise=cfg.noise, seed=cfg.seed)
     result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
                               duration=cfg.duration, record_html=cfg.record_html, qp_solver=cfg.qp_solver)
-    out = dict(result.summary, policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency,
+    out = dict(result.summary.to_json(), policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency,
                qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples,
                time_limit_s=cfg.duration)
     out.update(policy.episode_stats())

@@ -106,7 +106,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
         vla_fingerprint,
     )
 
-    from ..tasks.rollout import run_task_episode, success
+    from ..tasks.rollout import run_task_episode
     from ..tasks.specs import load_task
     from .report import write_jsonl
 
@@ -193,19 +193,19 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
             t0 = time.perf_counter()
             res = run_task_episode(task, ep_seed, pol, ood=ood, robot=robot, duration=duration)
             s = res.summary
-            ok = success(s)
+            ok = s.success
             xs = np.asarray(pol.features, np.float32)
             zs = np.asarray(pol.latents, np.float32)
             sac = {}
             if len(zs):
                 # No image is rendered after the last chunk: its own features stand in for x'
                 # (what follows a success or a fall is cut by done; a timeout bootstraps from it).
-                tr = episode_transitions(np.concatenate([xs, xs[-1:]]), zs, ok, terminated=ok or s["fell"])
+                tr = episode_transitions(np.concatenate([xs, xs[-1:]]), zs, ok, terminated=ok or s.fell)
                 online.add_batch(tr["obs"], tr["action"], tr["reward"], tr["next_obs"], tr["done"])
                 for _ in range(len(zs)):
                     sac = agent.train_step(offline, online)
-            row = {"episode": i, "seed": ep_seed, "score": s["score"], "success": ok, "fell": s["fell"],
-                   "milestones": s["milestones"], "decisions": len(zs), "duration_s": s["duration_s"],
+            row = {"episode": i, "seed": ep_seed, "score": s.score, "success": ok, "fell": s.fell,
+                   "milestones": s.milestones, "decisions": len(zs), "duration_s": s.duration_s,
                    "wall_time_s": time.perf_counter() - t0, "updates": agent.updates,
                    **pol.episode_stats(), **{f"sac_{k}": v for k, v in sac.items()}}
             done_eps.append(row)
@@ -216,7 +216,7 @@ def steer(vla_run: str, method: str, task: str, out: str | Path, *, data: str | 
                 writer.flush()
             checkpoint()
             bar.update(1)
-            bar.set_postfix(score=f"{s['score']:.0f}", success=sum(r["success"] for r in done_eps))
+            bar.set_postfix(score=f"{s.score:.0f}", success=sum(r["success"] for r in done_eps))
     finally:
         bar.close()
         if writer is not None:

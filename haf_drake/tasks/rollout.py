@@ -13,7 +13,7 @@ the episode when all three are reached (after a short settle) or when the robot 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -222,11 +222,43 @@ class TaskMonitor:
 
 
 @dataclass
+class EpisodeSummary:
+    """What one rollout scored and cost: the record of an episode (`to_json`: its result row)."""
+
+    task: str
+    seed: int
+    ood: bool
+    instruction: str
+    score: float
+    milestones: list[bool]
+    milestone_times_s: list[float | None]
+    closest_grasp_m: float | None       # nearest a hand's grasp point came to the item's
+    fell: bool
+    fall_time_s: float | None
+    duration_s: float                   # simulated
+    wall_time_s: float
+    rtf: float
+    qp_failures: int
+    policy_ms_mean: float | None
+    record: str | None = None           # the Meshcat recording written, if one was asked for
+
+    @property
+    def success(self) -> bool:
+        return success(self.to_json())
+
+    def to_json(self) -> dict:
+        row = asdict(self)
+        if row["record"] is None:
+            del row["record"]
+        return row
+
+
+@dataclass
 class EpisodeResult:
     """One rollout: its summary, the root diagram (the station and the policy system) it ran in,
     the station, the task instance, the policy system (its per-tick records) and the recording."""
 
-    summary: dict
+    summary: EpisodeSummary
     diagram: Diagram
     station: Station
     instance: TaskInstance
@@ -235,7 +267,7 @@ class EpisodeResult:
 
 
 def success(summary: dict) -> bool:
-    """An episode's success: every milestone reached (score 100) and no fall."""
+    """An episode's success (of its result row): every milestone reached (score 100), no fall."""
     return summary.get("score", 0.0) >= 100.0 - 1e-6 and not summary.get("fell", False)
 
 def place_robot(x0: np.ndarray, station: Station, start: tuple[float, float, float]) -> np.ndarray:
@@ -280,15 +312,13 @@ def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = Fa
     monitor = TaskMonitor(station, reader, scorer, info)
     duration = float(duration if duration is not None else spec.duration)
     sim = simulate(diagram, station, x0, duration, realtime=meshcat, progress=progress, monitor=monitor, info=info)
-    summary = {
-        "task": task, "seed": seed, "ood": ood, "instruction": inst.instruction,
-        **scorer.summary(), "fell": bool(info.get("fell")), "fall_time_s": info.get("fall_time_s"),
-        "duration_s": sim["sim_time_s"], "wall_time_s": sim["wall_time_s"], "rtf": sim["rtf"],
-        "qp_failures": station.controller.qp.failures,
-        "policy_ms_mean": 1e3 * float(np.mean(system.policy_wall_s)) if system.policy_wall_s else None,
-    }
-    if session is not None and record_html:
-        summary["record"] = str(session.save(record_html))
+    summary = EpisodeSummary(
+        task=task, seed=seed, ood=ood, instruction=inst.instruction,
+        **scorer.summary(), fell=bool(info.get("fell")), fall_time_s=info.get("fall_time_s"),
+        duration_s=sim["sim_time_s"], wall_time_s=sim["wall_time_s"], rtf=sim["rtf"],
+        qp_failures=station.controller.qp.failures,
+        policy_ms_mean=1e3 * float(np.mean(system.policy_wall_s)) if system.policy_wall_s else None,
+        record=str(session.save(record_html)) if session is not None and record_html else None)
     result = EpisodeResult(summary, diagram, station, inst, system)
     if record:
         def stacked(rows: list, dtype=np.float32) -> np.ndarray:   # nothing recorded: zero rows
