@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from haf_drake.agents.experts import ScriptedExpert, resumable
+from haf_drake.agents.experts import ScriptedExpert, resumable, resume_point
 from haf_drake.agents.takeover import TakeoverPolicy, switch_time
 from haf_drake.experiments.collect import collect
 from haf_drake.tasks.rollout import run_task_episode
@@ -44,6 +44,11 @@ def test_switch_times_are_seeded_and_inside_the_window():
 def test_what_the_expert_can_resume():
     assert resumable("toy_storage", 0) and resumable("toy_storage", 1) and resumable("basket_transfer", 2)
     assert resumable("laundry_loading", 0) and not resumable("laundry_loading", 1)
+    # an item lifted (milestone 1 latched) and dropped again is picked anew: the whole script
+    assert resume_point("basket_transfer", 1, holding=True) == 1
+    assert resume_point("basket_transfer", 1, holding=False) == 0
+    assert resume_point("toy_storage", 2, holding=False) == 0 and resume_point("toy_storage", 0, False) == 0
+    assert resume_point("laundry_loading", 1, holding=False) is None
 
 
 def test_only_the_expert_segment_is_recorded(tmp_path):

@@ -629,6 +629,16 @@ def resumable(task: str, milestones: int) -> bool:
     return milestones == 0 or (task in _PLACE_PHASES and milestones in (1, 2))
 
 
+def resume_point(task: str, milestones: int, holding: bool) -> int | None:
+    """The milestones the expert's script resumes after, taking `task` over with `milestones`
+    reached (latched) and the item `holding` now or not; None where it cannot take over. An item
+    the learner lifted and then dropped is picked again: the whole script runs (0), and the
+    scorer, whose first milestone stays latched, counts the carry and the place as they come."""
+    if task in _PLACE_PHASES and milestones in (1, 2) and not holding:
+        return 0
+    return milestones if resumable(task, milestones) else None
+
+
 def resume_script(ex: ScriptedExpert, inst: TaskInstance, milestones: int):
     """The expert's script from the state a learner left: with nothing reached, stop, stand up,
     open the hands and do the whole task; with the item held, keep holding it and do the rest."""

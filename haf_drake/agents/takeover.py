@@ -13,7 +13,7 @@ import numpy as np
 
 from ..tasks.rollout import Observation, TaskPolicy
 from ..tasks.specs import Scorer
-from .experts import ScriptedExpert, resumable
+from .experts import ScriptedExpert, resume_point
 
 DEFAULT_WINDOW = (4.0, 16.0)      # s: the approach, stop and reach of Basket Transfer and Toy Storage
 
@@ -38,12 +38,13 @@ class TakeoverPolicy(TaskPolicy):
         self.noise, self.seed = noise, seed
         self.expert: ScriptedExpert | None = None
         self.refused: str | None = None            # why the expert could not take over, if so
+        self.reached_at_switch: int | None = None  # milestones latched at the switch
 
     def reset(self, inst, layout, robot) -> None:
         self.inst, self.layout, self.robot = inst, layout, robot
         self.learner.reset(inst, layout, robot)
         self.scorer = Scorer(inst)
-        self.expert, self.refused, self.last = None, None, layout.nominal.copy()
+        self.expert, self.refused, self.reached_at_switch, self.last = None, None, None, layout.nominal.copy()
         self.last_label = self.last.copy()
 
     def wants_image(self, tick: int) -> bool:
@@ -52,9 +53,10 @@ class TakeoverPolicy(TaskPolicy):
     def act(self, obs: Observation) -> np.ndarray:
         self.scorer.update(obs.scene)
         if self.expert is None and obs.t >= self.switch_t - 1e-9 and self.refused is None:
-            done = sum(self.scorer.achieved)
-            if resumable(self.inst.spec.name, done) and done < 3:
-                self.expert = ScriptedExpert(noise=self.noise, seed=self.seed, resume=done)
+            done = self.reached_at_switch = sum(self.scorer.achieved)
+            start = resume_point(self.inst.spec.name, done, self.scorer.holds_now(0, obs.scene))
+            if start is not None and done < 3:
+                self.expert = ScriptedExpert(noise=self.noise, seed=self.seed, resume=start)
                 self.expert.reset(self.inst, self.layout, self.robot)
                 self.expert.take_over(self.last)
             else:
@@ -69,6 +71,12 @@ class TakeoverPolicy(TaskPolicy):
 
     @property
     def milestones_at_switch(self) -> int | None:
+        """Milestones reached (latched) when the expert took over; None if it did not."""
+        return None if self.expert is None else self.reached_at_switch
+
+    @property
+    def resumed_from(self) -> int | None:
+        """The milestones the expert's script resumed after (0 where the learner dropped the item)."""
         return None if self.expert is None else self.expert.resume
 
     @property
@@ -77,4 +85,5 @@ class TakeoverPolicy(TaskPolicy):
 
     def episode_stats(self) -> dict:
         return {**self.learner.episode_stats(), "switch_t": self.switch_t, "taken_over": self.expert is not None,
-                "milestones_at_switch": self.milestones_at_switch, "takeover_refused": self.refused}
+                "milestones_at_switch": self.milestones_at_switch, "resumed_from": self.resumed_from,
+                "takeover_refused": self.refused}

@@ -289,6 +289,11 @@ class Scorer:
             self.achieved[k], self.times[k] = True, s.t
             k += 1
 
+    def holds_now(self, k: int, s: SceneState) -> bool:
+        """Whether milestone `k`'s condition holds in `s` (latched or not); for the pick-and-place
+        tasks, milestone 0's is that the item is held."""
+        return bool(self._checks(k, s))
+
     # -- predicates
     def _p(self, s: SceneState, item: str) -> np.ndarray:
         return item_position(s, item)
