@@ -127,7 +127,7 @@ def cmd_sim(args) -> int:
         for seed in tqdm(args.seeds, desc=f"{scenario.name} seeds"):
             r, _ = run_scenario(scenario, robot=args.robot, duration=args.duration, seed=seed,
                                 qp_solver=args.qp_solver)
-            runs.append(r)
+            runs.append(r.to_json())
         rows = [{**{k: r.get(k) for k in SEED_COLUMNS}, "qp_failures": r["qp"]["failures"],
                  "mpc_failures": r["mpc"]["failures"]} for r in runs]
         print_rows(rows, SEED_COLUMNS, title=f"sim {scenario.name}: {len(runs)} seeds")
@@ -137,8 +137,8 @@ def cmd_sim(args) -> int:
         return 0
     results, _ = run_scenario(scenario, robot=args.robot, duration=args.duration, seed=args.seed,
                               meshcat=args.meshcat, record=args.record, progress=True, qp_solver=args.qp_solver)
-    print_table(results, title=f"sim {results['scenario']} ({results['robot']}, seed {args.seed})")
-    _write(args, results)
+    print_table(results.to_json(), title=f"sim {results.scenario} ({results.robot}, seed {args.seed})")
+    _write(args, results.to_json())
     if args.meshcat:
         input("Simulation done; Meshcat stays up until you press Enter. ")
     return 0
@@ -151,7 +151,8 @@ def cmd_demo(args) -> int:
         print("demo: Talos balancing on the whole-body QP while head, waist, arms, grippers move and it squats")
         results, _ = run_scenario("upper_body", robot=args.robot, seed=args.seed or 0, record=args.record,
                                   progress=True)
-        print_table({k: results[k] for k in ("fell", "sim_time_s", "rtf", "qp", "tracking_rms", "foot_slip_max_m")},
+        print_table({k: getattr(results, k) for k in ("fell", "sim_time_s", "rtf", "qp", "tracking_rms",
+                                                      "foot_slip_max_m")},
                     title="demo results")
     else:
         from .experiments.executor import limit_threads

@@ -16,10 +16,12 @@ from haf_drake.sim.station import StationConfig, initial_state, make_station, si
 
 def test_stands_five_seconds_without_falling():
     results, run = run_scenario("stand", duration=5.0)
-    assert not results["fell"]
-    assert results["qp"]["failures"] == 0
-    assert results["foot_slip_max_m"] < 1e-3
-    assert abs(results["sim_time_s"] - 5.0) < 1e-9
+    assert not results.fell
+    assert results.qp["failures"] == 0
+    assert results.foot_slip_max_m < 1e-3
+    assert abs(results.sim_time_s - 5.0) < 1e-9
+    row = results.to_json()                      # the record --json writes: no recording asked, none named
+    assert row["scenario"] == "stand" and row["fell"] is False and "record" not in row and row["stood_still_s"] > 4
     # Held up only by contact: no weld, the base is a floating body in the plant.
     plant = run.station.handles.plant
     assert plant.GetBodyByName("base_link").is_floating_base_body()
@@ -29,7 +31,7 @@ def test_survives_a_push_front_and_side():
     scenario = Scenario(name="push_test", duration=4.0, pushes=(
         Push(t=1.0, duration=0.2, force=(60.0, 0.0, 0.0)), Push(t=2.5, duration=0.2, force=(0.0, 60.0, 0.0))))
     results, run = run_scenario(scenario)
-    assert not results["fell"]
+    assert not results.fell
     traj = run.trajectory
     # The push really reached the plant: the pelvis is knocked forward, then sideways, and recovers.
     t, v = traj["t"], traj["v"]
@@ -43,8 +45,8 @@ def test_survives_a_push_front_and_side():
 def test_a_fall_is_detected_and_ends_the_episode():
     scenario = Scenario(name="shove", duration=4.0, pushes=(Push(t=0.5, duration=0.5, force=(900.0, 0.0, 0.0)),))
     results, _ = run_scenario(scenario)
-    assert results["fell"]
-    assert results["sim_time_s"] < 4.0
+    assert results.fell
+    assert results.sim_time_s < 4.0
 
 
 def test_nan_and_out_of_range_commands_never_reach_the_plant():

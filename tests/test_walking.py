@@ -96,20 +96,20 @@ def walk_then_stop(vx=0.25, vy=0.0, wz=0.0, walk_s=3.0, duration=7.5):
 
 def test_a_short_walk_then_a_stop_and_standing_still():
     results, run = run_scenario(walk_then_stop())
-    assert not results["fell"]
+    assert not results.fell
     planner = run.station.controller.planner
-    assert results["steps"] >= 4 and results["distance_m"] > 0.5
+    assert results.steps >= 4 and results.distance_m > 0.5
     assert planner.mode == "stand"                                   # stopped: back to double support
     left, right = planner.feet["left"], planner.feet["right"]
     assert planner.footsteps.side_by_side(left, right)              # feet side by side, parallel
-    assert results["final_feet_moved_m"] < 1e-3                      # no shuffling once stopped
-    assert results["final_stand_drift_m"] < 0.01
-    assert results["qp"]["failures"] == 0 and results["mpc"]["failures"] == 0
-    assert results["foot_slip_max_m"] < 5e-3
+    assert results.final_feet_moved_m < 1e-3                      # no shuffling once stopped
+    assert results.final_stand_drift_m < 0.01
+    assert results.qp["failures"] == 0 and results.mpc["failures"] == 0
+    assert results.foot_slip_max_m < 5e-3
 
 
 def test_walk_sideways_and_turn_briefly():
     results, _ = run_scenario(walk_then_stop(vx=0.0, vy=0.1, wz=0.2, walk_s=3.0, duration=6.5))
-    assert not results["fell"]
-    assert results["distance_m"] > 0.15
-    assert results["final_yaw_deg"] > 20.0
+    assert not results.fell
+    assert results.distance_m > 0.15
+    assert results.final_yaw_deg > 20.0

@@ -256,8 +256,8 @@ def bench_sim(robot_name: str = "talos", duration: float = 5.0, solvers: list[st
         row = out["solvers"][name] = {}
         for key, scenario in scenarios:
             results, _ = run_scenario(scenario, qp_solver=name)
-            row[key] = {"rtf": results["rtf"], "wall_time_s": results["wall_time_s"], "fell": results["fell"],
-                        "qp_median_us": results["qp"].get("median_us"), "steps": results["steps"]}
+            row[key] = {"rtf": results.rtf, "wall_time_s": results.wall_time_s, "fell": results.fell,
+                        "qp_median_us": results.qp.get("median_us"), "steps": results.steps}
     pd_after = _pd_held_rtf(robot_name, duration, config)
     pd_rtf = 0.5 * (pd_before["rtf"] + pd_after["rtf"])
     out["drake_joint_pd_standing"] = {"before": pd_before, "after": pd_after, "rtf": pd_rtf}
@@ -280,7 +280,7 @@ def bench_mpc(robot_name: str = "talos", duration: float = 8.0) -> dict:
     tick_us = np.array([t[1] for t in run.station.wbc_system.tick_log])
     out = {"robot": robot_name, "scenario": "walk_forward", "horizon_s": mpc.N * mpc.dt, "samples": mpc.N,
            "variables": 2 * mpc.N, "constraints": mpc.N * mpc.m, "solves": int(len(ms)),
-           "failures": int(mpc.failures), "fell": results["fell"],
+           "failures": int(mpc.failures), "fell": results.fell,
            "mpc_solve": {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99))},
            "qp_tick": {"median_ms": float(np.median(tick_us)) / 1e3, "p99_ms": float(np.percentile(tick_us, 99)) / 1e3}}
     out["ratio_mpc_to_qp_tick"] = out["mpc_solve"]["median_ms"] / out["qp_tick"]["median_ms"]

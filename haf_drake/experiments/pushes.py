@@ -16,8 +16,8 @@ def survives(robot: str, direction: str, force: float, duration: float, seed: in
     scenario = Scenario(name=f"push_{direction}_{force:.0f}N", robot=robot, duration=4.0,
                         pushes=(Push(t=1.0, duration=duration, force=(ux * force, uy * force, 0.0)),))
     results, _ = run_scenario(scenario, seed=seed)
-    return {"force_N": force, "fell": results["fell"], "foot_slip_max_m": results["foot_slip_max_m"],
-            "qp_failures": results["qp"]["failures"]}
+    return {"force_N": force, "fell": results.fell, "foot_slip_max_m": results.foot_slip_max_m,
+            "qp_failures": results.qp["failures"]}
 
 
 def largest_push(robot: str, direction: str, duration: float = 0.2, low: float = 0.0,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from pydrake.systems.analysis import Simulator
@@ -13,6 +13,49 @@ from .scenario import CommandScript, Scenario, load_scenario
 from .sources import ScriptedCommandSource
 from .station import Station, StationConfig, initial_state, make_station, simulate, with_command_source
 from .viz import MeshcatSession
+
+
+@dataclass
+class ScenarioSummary:
+    """What one scripted scenario run measured: the record of a simulation run (`to_json`: the
+    result `haf-drake sim --json` writes). Tracking and QP figures are per-channel dicts."""
+
+    scenario: str
+    robot: str
+    seed: int
+    duration_s: float
+    qp_solver: str
+    fell: bool
+    fall_time_s: float | None
+    sim_time_s: float
+    wall_time_s: float
+    rtf: float
+    qp: dict                                # solves, failures, tick timing (`metrics.qp_stats`)
+    tracking_rms: dict                      # per command group (`metrics.tracking_metrics`)
+    foot_slip_max_m: float
+    distance_m: float                       # locomotion (`metrics.locomotion_metrics`) from here
+    steps: int
+    adjusted_steps: int
+    final_yaw_deg: float
+    clamped_steps: int
+    velocity_tracking_rms: float | None
+    yaw_tracking_rms: float | None
+    mpc: dict
+    command_events: dict                    # NaN or out-of-range commands met by the controller
+    pushes: list = field(default_factory=list)
+    stood_still_s: float | None = None      # standing after the last stop, when the run ends so
+    final_stand_drift_m: float | None = None
+    final_feet_moved_m: float | None = None
+    record: str | None = None               # the Meshcat recording written, if one was asked for
+
+    OPTIONAL = ("stood_still_s", "final_stand_drift_m", "final_feet_moved_m", "record")
+
+    def to_json(self) -> dict:
+        row = asdict(self)
+        for key in self.OPTIONAL:
+            if row[key] is None:
+                del row[key]
+        return row
 
 
 @dataclass
@@ -44,8 +87,8 @@ def build_scenario(scenario: Scenario, *, seed: int = 0, qp_solver: str | None =
 
 def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration: float | None = None,
                  seed: int = 0, meshcat: bool = False, record: str | Path | None = None,
-                 progress: bool = False, qp_solver: str | None = None) -> tuple[dict, ScenarioRun]:
-    """Simulate a scripted scenario with the whole-body controller in the loop; returns (results, run).
+                 progress: bool = False, qp_solver: str | None = None) -> tuple[ScenarioSummary, ScenarioRun]:
+    """Simulate a scripted scenario with the whole-body controller in the loop; returns (summary, run).
 
     `qp_solver` (default: the scenario's, itself osqp by default) picks the whole-body QP's solver;
     `robot`, when given, must be the scenario's (its `robot:` field is never overridden)."""
@@ -66,18 +109,16 @@ def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration
     info = simulate(run.diagram, station, x0, duration, realtime=meshcat, progress=progress)
     run.context, run.simulator = info.pop("context"), info.pop("simulator")
     traj = run.trajectory = logged_trajectories(station, run.context)
-    results = {
-        "scenario": scenario.name, "robot": robot_name, "seed": seed, "duration_s": duration, "qp_solver": solver,
-        "fell": bool(info["fell"]), "fall_time_s": info.get("fall_time_s"),
-        "sim_time_s": info["sim_time_s"], "wall_time_s": info["wall_time_s"], "rtf": info["rtf"],
-        "qp": qp_stats(station.wbc_system, station.controller),
-        "tracking_rms": tracking_metrics(station, traj, script, scenario.settle_s),
-        "foot_slip_max_m": foot_slip(traj),
+    results = ScenarioSummary(
+        scenario=scenario.name, robot=robot_name, seed=seed, duration_s=duration, qp_solver=solver,
+        fell=bool(info["fell"]), fall_time_s=info.get("fall_time_s"),
+        sim_time_s=info["sim_time_s"], wall_time_s=info["wall_time_s"], rtf=info["rtf"],
+        qp=qp_stats(station.wbc_system, station.controller),
+        tracking_rms=tracking_metrics(station, traj, script, scenario.settle_s),
+        foot_slip_max_m=foot_slip(traj),
         **locomotion_metrics(station, traj, script, scenario.settle_s),
-        "command_events": {"nonfinite": station.controller.sanitize.nonfinite_events,
-                           "clamped": station.controller.sanitize.clamp_events},
-        "pushes": [{"t": p.t, "duration": p.duration, "force": list(p.force)} for p in scenario.pushes],
-    }
-    if session is not None and record:
-        results["record"] = str(session.save(record))
+        command_events={"nonfinite": station.controller.sanitize.nonfinite_events,
+                        "clamped": station.controller.sanitize.clamp_events},
+        pushes=[{"t": p.t, "duration": p.duration, "force": list(p.force)} for p in scenario.pushes],
+        record=str(session.save(record)) if session is not None and record else None)
     return results, run
