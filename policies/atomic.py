@@ -27,9 +27,12 @@ def write_atomic(path: str | Path, write: Callable[[Path], object], fsync: bool 
     tmp = temporary_beside(path)
     try:
         write(tmp)
-        if fsync:
-            with open(tmp, "rb+") as f:
-                os.fsync(f.fileno())
+        if fsync:                      # through a read-only descriptor: not a second write of tmp
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
