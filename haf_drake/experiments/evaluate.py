@@ -43,8 +43,10 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
                for t in tasks for s in seeds]
     recipe = eval_recipe(policy, ood=ood, steer=steer, latency=latency, duration=duration, qp_solver=qp_solver,
                          execute=execute, samples=samples)
-    done = {(r["task"], r["seed"]): r for r in finished or [] if "error" not in r and recipe.matches(r)}
-    other = [r for r in finished or [] if "error" not in r and not recipe.matches(r)]
+    kept = [r for r in finished or [] if "error" not in r]
+    same = [recipe.matches(r) for r in kept]
+    done = {(r["task"], r["seed"]): r for r, ok in zip(kept, same) if ok}
+    other = [r for r, ok in zip(kept, same) if not ok]
     if other:
         log.warning("%d finished rollouts were made with %s, not this evaluation's setting: they are rerun",
                     len(other), recipe.compare(recipe.read(other[0])))
