@@ -75,6 +75,7 @@ def test_collect_takeover_keeps_successes_only_and_refuses_mixing(tmp_path):
     assert summary["kept"] == 0 and summary["attempted"] == 1         # 2 s is too short to finish
     row = json.loads((out / "meta" / "haf_attempts.jsonl").read_text().splitlines()[0])
     assert row["taken_over"] and 0.5 <= row["switch_t"] <= 1.0 and row["takeover"] == f"flow:{run}"
+    assert row["resumed_from"] == 0                                   # nothing reached by 1 s: the whole script
     with pytest.raises(ValueError, match="takeover="):
         collect("toy_storage", 1, out, duration=1.0, progress=False)  # a plain collection into it
     with pytest.raises(FileNotFoundError, match="no run folder"):

@@ -22,6 +22,7 @@ from .rollouts import RolloutConfig, rollout_worker
 
 FPS = round(1 / COMMAND_PERIOD)     # frames a second: one per command
 EVAL_SEEDS = range(100, 200)            # held out for evaluation: never collected into a dataset
+TAKEOVER_KEYS = ("switch_t", "taken_over", "milestones_at_switch", "resumed_from", "takeover_refused")
 
 
 def _writer(out: Path, task: str, robot: str):
@@ -103,8 +104,7 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
         ok = success(r) and (takeover is None or r["taken_over"])
         row = {k: r[k] for k in ("seed", "score", "milestones", "fell", "duration_s", "wall_time_s")}
         if takeover is not None:
-            row.update(takeover=takeover, **{k: r[k] for k in ("switch_t", "taken_over", "milestones_at_switch",
-                                                               "takeover_refused")})
+            row.update(takeover=takeover, **{k: r[k] for k in TAKEOVER_KEYS})
         row["kept"] = (ok or keep_failed) and len(rec["action"]) > 0
         attempted[r["seed"]] = row
         write_jsonl(_attempts_path(out), attempted.values())   # first: the episode's meta row then commits it
@@ -115,7 +115,7 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
                                                                    ORACLE_KEY: rec["oracle"]},
                                info={k: r[k] for k in ("milestone_times_s", "duration_s", "noise")}
                                | ({} if takeover is None else
-                                  {"takeover": takeover, **{k: r[k] for k in ("switch_t", "milestones_at_switch")}}))
+                                  {"takeover": takeover, **{k: r[k] for k in TAKEOVER_KEYS if k != "taken_over"}}))
             kept.add(r["seed"])
 
     todo = iter(s for s in seeds if s not in attempted and s not in kept)
