@@ -31,7 +31,8 @@ def test_folders_compare_as_resolved_paths(tmp_path):
 
 def test_eval_rows_from_before_a_setting_was_recorded_resume():
     recipe = eval_recipe("flow:x", ood=False, steer=None, latency="none", duration=None, qp_solver="osqp",
-                         execute=40, samples=1)
+                         execute=40, samples=1, coherent=0)
     old_row = {"policy": "flow:x", "ood": False, "steer": None, "time_limit_s": None}
     assert recipe.matches(old_row)
     assert str(recipe.compare(recipe.read({**old_row, "samples": 8}))) == "samples=8"
+    assert str(recipe.compare(recipe.read({**old_row, "coherent": 4}))) == "coherent=4"

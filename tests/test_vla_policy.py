@@ -17,17 +17,19 @@ class FakeLoaded:
 
     def __init__(self, latency_s: float):
         self.calls, self.last_latency_s, self.latency_s = 0, float("nan"), latency_s
+        self.previous = []                       # what each call was given as the previous chunk's rest
 
-    def predict_chunk(self, image, state, instruction):
+    def predict_chunk(self, image, state, instruction, previous=None):
         self.calls += 1
+        self.previous.append(previous)
         self.last_latency_s = self.latency_s
         return np.stack([np.full(2, 1000 * self.calls + k, float) for k in range(self.horizon)])
 
 
-def _played(latency, measured_s, ticks=100):
+def _played(latency, measured_s, ticks=100, **kw):
     from types import SimpleNamespace
 
-    policy = ChunkedVLAPolicy("unused", latency=latency)
+    policy = ChunkedVLAPolicy("unused", latency=latency, **kw)
     policy.policy = FakeLoaded(measured_s)
     policy.layout = SimpleNamespace(nominal=np.zeros(2))
     policy.chunk, policy.index, policy.pending, policy.hold = None, 0, None, np.zeros(2)
@@ -36,7 +38,7 @@ def _played(latency, measured_s, ticks=100):
         obs = SimpleNamespace(tick=tick, image=np.zeros((4, 4, 3), np.uint8) if policy.wants_image(tick) else None,
                               state=np.zeros(3), instruction="x")
         out.append(policy.act(obs)[0])
-    return np.array(out)
+    return (np.array(out), policy.policy) if kw else np.array(out)
 
 
 def test_receding_horizon_without_latency():
@@ -50,6 +52,18 @@ def test_latency_keeps_the_old_chunk_then_skips_the_stale_start():
     assert list(played[:4]) == [0, 0, 0, 1003]  # nothing to play before the first chunk lands
     assert list(played[40:44]) == [1040, 1041, 1042, 2003]
     assert list(_played(0.05, 99.0)[40:42]) == [1040, 2001]   # a configured latency overrides the measurement
+
+
+def test_coherent_sampling_hands_the_unexecuted_rows_on():
+    _, loaded = _played("none", 0.3, ticks=81, samples=8, coherent=4)
+    first, second, third = loaded.previous
+    assert first is None                                       # nothing planned before the first chunk
+    assert second[:, 0].tolist() == list(range(1040, 1100))    # chunk 1's rows 40-99, for ticks 40-99
+    assert third[0, 0] == 2040
+    _, plain = _played("none", 0.3, ticks=41, samples=8)
+    assert plain.previous == [None, None]                      # without coherent: nothing handed on
+    with pytest.raises(ValueError, match="coherent 8"):
+        ChunkedVLAPolicy("unused", samples=8, coherent=8)
 
 
 def test_bad_policy_names():
@@ -151,7 +165,7 @@ def test_hand_space_chunk_reaches_its_poses_through_ik():
     class HandChunks(FakeLoaded):
         kind, meta = "flow", {"arm_space": "hand", "state_dim": 38, "model_kind": "flow"}
 
-        def predict_chunk(self, image, state, instruction):
+        def predict_chunk(self, image, state, instruction, previous=None):
             self.last_latency_s = 0.0
             return np.tile(row, (self.horizon, 1))
 

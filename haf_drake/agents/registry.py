@@ -17,7 +17,7 @@ def check_steer(policy: str, steer: str | None) -> None:
 
 
 def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none",
-                steer: str | None = None, execute: int = 40, samples: int = 1):
+                steer: str | None = None, execute: int = 40, samples: int = 1, coherent: int = 0):
     """Policy by name: `scripted` (the privileged expert) or `KIND:RUN` (a trained checkpoint
     folder; the kind is checked against the checkpoint's model), optionally steered by the
     agent of a `haf-drake steer` run."""
@@ -39,12 +39,13 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
             if execute != 40:
                 raise ValueError(f"--execute {execute}: a steered policy executes the 40 commands per chunk it "
                                  "was steered with")
-            if samples != 1:
+            if samples != 1 or coherent:
                 raise ValueError(f"--samples {samples}: a steered policy plays the one sample its noise decodes to")
             return load_steered_policy(run, steer, kind=kind, seed=seed, latency=latency)
         from .vla_policy import ChunkedVLAPolicy
 
         if samples != 1 and kind == "act":
             raise ValueError(f"--samples {samples}: an ACT model samples no noise (give 1)")
-        return ChunkedVLAPolicy(run, kind=kind, latency=latency, seed=seed, execute=execute, samples=samples)
+        return ChunkedVLAPolicy(run, kind=kind, latency=latency, seed=seed, execute=execute, samples=samples,
+                                coherent=coherent)
     raise ValueError(f"unknown policy {name!r}; valid: {', '.join(POLICY_KINDS)}")

@@ -66,10 +66,14 @@ class ChunkedVLAPolicy(TaskPolicy):
     uses_camera = True
 
     def __init__(self, run: str, *, kind: str | None = None, execute: int = 40, latency: str | float = "none",
-                 seed: int = 0, num_steps: int | None = None, policy=None, samples: int = 1):
+                 seed: int = 0, num_steps: int | None = None, policy=None, samples: int = 1, coherent: int = 0):
+        from policies.runtime import check_samples
+
         if execute < 1:
             raise ValueError(f"execute must be at least 1 command, got {execute}")
+        check_samples(samples, coherent)
         self.samples = samples                    # flow samples averaged into each chunk
+        self.coherent = coherent                  # ... only those nearest the previous chunk (0: all)
         self.run, self.kind, self.execute, self.latency = run, kind, execute, parse_latency(latency)
         self.seed, self.num_steps = seed, num_steps
         self.policy = policy                      # a LoadedPolicy; loaded from `run` on reset if None
@@ -100,7 +104,7 @@ class ChunkedVLAPolicy(TaskPolicy):
             self.policy = LoadedPolicy(self.run, expect_layout=expect,
                                        expect_robot=robot.spec.name, expect_state_dim=len(proprio_names(robot)),
                                        num_steps=self.num_steps, seed=self.seed, expect_names=names,
-                                       samples=self.samples)
+                                       samples=self.samples, coherent=self.coherent)
         check_fits(self.run, self.policy.kind, self.policy.horizon, self.kind, self.execute)
         features = list(ckpt.state_features(self.policy.meta))
         unknown = [k for k in features[1:] if k != ORACLE_KEY]
@@ -149,7 +153,8 @@ class ChunkedVLAPolicy(TaskPolicy):
 
     def predict(self, obs: Observation) -> tuple[np.ndarray, float]:
         """A chunk (H, D) in robot units for this observation, and the seconds it took."""
-        chunk = self.policy.predict_chunk(obs.image, self.model_state(obs), obs.instruction)
+        rest = None if self.chunk is None or not self.coherent else self.chunk[self.index:]
+        chunk = self.policy.predict_chunk(obs.image, self.model_state(obs), obs.instruction, previous=rest)
         return chunk, self.policy.last_latency_s
 
     def model_state(self, obs: Observation) -> np.ndarray:

@@ -30,6 +30,7 @@ class RolloutConfig:
     execute: int = 40                   # VLA commands executed per chunk (of H), as the paper
     takeover_at: float | None = None    # expert takeover: `policy` drives until then, the expert after
     samples: int = 1                    # VLA policies: flow samples averaged into each chunk
+    coherent: int = 0                   # ... only those nearest the previous chunk's rest (0: all)
 
 
 def rollout_worker(cfg: RolloutConfig) -> dict:
@@ -37,16 +38,18 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     from ..tasks.rollout import run_task_episode
 
     if cfg.takeover_at is None:
-        policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute, cfg.samples)
+        policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute, cfg.samples,
+                             cfg.coherent)
     else:
         from ..agents.takeover import TakeoverPolicy
 
-        learner = make_policy(cfg.policy, cfg.seed, 0.0, cfg.latency, cfg.steer, cfg.execute, cfg.samples)
+        learner = make_policy(cfg.policy, cfg.seed, 0.0, cfg.latency, cfg.steer, cfg.execute, cfg.samples,
+                              cfg.coherent)
         policy = TakeoverPolicy(learner, cfg.takeover_at, noise=cfg.noise, seed=cfg.seed)
     result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
                               duration=cfg.duration, record_html=cfg.record_html, qp_solver=cfg.qp_solver)
     out = dict(result.summary.to_json(), policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency,
-               qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples,
+               qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples, coherent=cfg.coherent,
                time_limit_s=cfg.duration)
     out.update(policy.episode_stats())
     if policy.events is not None:

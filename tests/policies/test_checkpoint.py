@@ -156,6 +156,21 @@ def test_sample_mean_averages_independent_draws(layout, kind):
         sample_mean(model, obs, 0, g())
 
 
+def test_coherent_mean_keeps_the_mode_the_previous_chunk_is_in():
+    from policies.runtime import coherent_mean
+
+    left, right = torch.full((1, 10, 2), -1.0), torch.full((1, 10, 2), 1.0)
+    chunks = torch.stack([left + 0.1, right, left - 0.1, right + 0.2, right - 0.2])     # (K=5, B=1, H, D)
+    assert torch.allclose(coherent_mean(chunks, None, 2), chunks.mean(0))               # first chunk: all
+    kept = coherent_mean(chunks, torch.full((1, 4, 2), -0.9), 2)                        # 4 rows still planned
+    assert torch.allclose(kept, left)                                                   # the two left samples
+    kept = coherent_mean(chunks, torch.full((1, 4, 2), 1.1), 3)
+    assert torch.allclose(kept, right)
+    assert torch.equal(coherent_mean(chunks, torch.zeros(1, 0, 2), 2), chunks.mean(0))  # nothing left to match
+    with pytest.raises(ValueError, match="keep"):
+        coherent_mean(chunks, None, 6)
+
+
 def test_loaded_policy_samples_refuse_a_given_noise(layout, saved):
     _, path = saved
     pol = LoadedPolicy(path, expect_layout=layout, expect_robot="talos", samples=3)
@@ -164,3 +179,8 @@ def test_loaded_policy_samples_refuse_a_given_noise(layout, saved):
     assert np.isfinite(pol.predict_chunk(*args)).all()
     with pytest.raises(ValueError, match="one sample"):
         pol.predict_chunk(*args, stage3_noise=torch.zeros(1, 16, layout.dim))
+    coherent = LoadedPolicy(path, expect_layout=layout, expect_robot="talos", samples=3, coherent=1)
+    first = coherent.predict_chunk(*args)
+    assert np.isfinite(coherent.predict_chunk(*args, previous=first[8:])).all()
+    with pytest.raises(ValueError, match="coherent 3"):
+        LoadedPolicy(path, expect_layout=layout, expect_robot="talos", samples=3, coherent=3)
