@@ -67,6 +67,8 @@ def check_samples(samples: int, coherent: int) -> None:
     """Refuse a sample count below 1, or a coherent subset that is not a proper part of it."""
     if samples < 1:
         raise ValueError(f"samples {samples}: need at least 1")
+    if coherent and samples == 1:
+        raise ValueError(f"coherent {coherent}: chooses among several samples; give samples > 1")
     if coherent and not 1 <= coherent < samples:
         raise ValueError(f"coherent {coherent}: keeps 1 to samples - 1 = {samples - 1} of the {samples} samples "
                          "(0: all)")
@@ -130,7 +132,7 @@ class LoadedPolicy:
             if noise is not None or stage3_noise is not None:
                 raise ValueError("a given noise is one sample; it cannot be averaged over samples > 1")
             chunks = draw_samples(self.model, obs, self.samples, self.generator, self.num_steps)
-            before = None if previous is None else self.normalizer.normalize(
+            before = None if previous is None or not self.coherent else self.normalizer.normalize(
                 "actions", torch.as_tensor(np.asarray(previous, np.float32)))[None]
             out = coherent_mean(chunks, before, self.coherent or self.samples)
         elif self.kind == "act":

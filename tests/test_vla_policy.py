@@ -26,7 +26,8 @@ class FakeLoaded:
         return np.stack([np.full(2, 1000 * self.calls + k, float) for k in range(self.horizon)])
 
 
-def _played(latency, measured_s, ticks=100, **kw):
+def _run(latency, measured_s, ticks=100, **kw):
+    """The commands played over `ticks`, and the fake checkpoint that made them."""
     from types import SimpleNamespace
 
     policy = ChunkedVLAPolicy("unused", latency=latency, **kw)
@@ -38,7 +39,11 @@ def _played(latency, measured_s, ticks=100, **kw):
         obs = SimpleNamespace(tick=tick, image=np.zeros((4, 4, 3), np.uint8) if policy.wants_image(tick) else None,
                               state=np.zeros(3), instruction="x")
         out.append(policy.act(obs)[0])
-    return (np.array(out), policy.policy) if kw else np.array(out)
+    return np.array(out), policy.policy
+
+
+def _played(latency, measured_s, ticks=100):
+    return _run(latency, measured_s, ticks)[0]
 
 
 def test_receding_horizon_without_latency():
@@ -55,12 +60,12 @@ def test_latency_keeps_the_old_chunk_then_skips_the_stale_start():
 
 
 def test_coherent_sampling_hands_the_unexecuted_rows_on():
-    _, loaded = _played("none", 0.3, ticks=81, samples=8, coherent=4)
+    _, loaded = _run("none", 0.3, ticks=81, samples=8, coherent=4)
     first, second, third = loaded.previous
     assert first is None                                       # nothing planned before the first chunk
     assert second[:, 0].tolist() == list(range(1040, 1100))    # chunk 1's rows 40-99, for ticks 40-99
     assert third[0, 0] == 2040
-    _, plain = _played("none", 0.3, ticks=41, samples=8)
+    _, plain = _run("none", 0.3, ticks=41, samples=8)
     assert plain.previous == [None, None]                      # without coherent: nothing handed on
     with pytest.raises(ValueError, match="coherent 8"):
         ChunkedVLAPolicy("unused", samples=8, coherent=8)

@@ -28,6 +28,9 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
         return ScriptedExpert(noise=noise, seed=seed)
     kind, sep, run = name.partition(":")
     if sep and kind in ("haf", "flow", "act") and run:
+        from policies.runtime import check_samples
+
+        check_samples(samples, coherent)          # a coherent subset needs samples > 1: checked once, here
         if not Path(run).exists():
             raise FileNotFoundError(f"policy {name!r}: no run folder or checkpoint at {run}")
         from .vla_policy import check_checkpoint
@@ -39,7 +42,7 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
             if execute != 40:
                 raise ValueError(f"--execute {execute}: a steered policy executes the 40 commands per chunk it "
                                  "was steered with")
-            if samples != 1 or coherent:
+            if samples != 1:
                 raise ValueError(f"--samples {samples}: a steered policy plays the one sample its noise decodes to")
             return load_steered_policy(run, steer, kind=kind, seed=seed, latency=latency)
         from .vla_policy import ChunkedVLAPolicy
