@@ -243,6 +243,17 @@ def cmd_collect(args) -> int:
     return 0
 
 
+def cmd_regenerate(args) -> int:
+    from .experiments.collect import regenerate
+    from .experiments.executor import resolve_backend
+
+    summary = regenerate(args.src, args.out, workers=args.workers, backend=resolve_backend(args),
+                         ray_address=args.ray_address, qp_solver=args.qp_solver)
+    print_table(summary, title=f"regenerate {args.src} -> {args.out}")
+    _write(args, summary)
+    return 0 if not summary["lost"] else 1
+
+
 def cmd_eval(args) -> int:
     from .experiments.evaluate import evaluate_to
     from .experiments.executor import resolve_backend
@@ -598,6 +609,18 @@ def build_parser() -> argparse.ArgumentParser:
     _qp_solver_arg(p, "osqp")
     add_executor_args(p)
     p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser("regenerate", help="roll a collected dataset's episodes out again into a new folder",
+                       description="Rebuild a dataset from its meta folder alone: each kept episode is rolled out "
+                                   "again with its recorded seed, DART noise, takeover policy and switch time, in "
+                                   "the same order, and compared with its recorded length and per-episode "
+                                   "action and state means (meta/haf_regenerated.jsonl). Resumable.")
+    p.add_argument("src", type=t.dataset_meta, help="collected dataset folder (its meta/ is enough)")
+    p.add_argument("--out", type=t.output_folder, required=True, help="new dataset folder")
+    _outputs(p, "write the summary to PATH")
+    _qp_solver_arg(p, "osqp")
+    add_executor_args(p)
+    p.set_defaults(func=cmd_regenerate)
 
     p = sub.add_parser("train", help="train a VLA (flow, HAF variants) or ACT on demonstration datasets",
                        description="AdamW with warmup + cosine, gradient clipping, EMA, held-out validation, "

@@ -81,6 +81,15 @@ def read_rows(path: Path) -> list[dict]:
         raise DatasetError(f"unreadable parquet file {path}: {e}") from None
 
 
+def episode_rows(root: str | Path) -> list[dict]:
+    """The episode rows of a dataset's meta/episodes, in episode order (DatasetError unless 0..N-1)."""
+    files = sorted((Path(root) / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    rows = sorted((r for p in files for r in read_rows(p)), key=lambda r: r["episode_index"])
+    if [r["episode_index"] for r in rows] != list(range(len(rows))):
+        raise DatasetError(f"episode indices in {root}/meta/episodes are not 0..N-1")
+    return rows
+
+
 def locate(episode_index: int) -> dict[str, int]:
     """Chunk and file index of an episode (one file per episode)."""
     return {"chunk_index": episode_index // CHUNKS_SIZE, "file_index": episode_index % CHUNKS_SIZE}
@@ -315,10 +324,12 @@ class LeRobotWriter:
                                       f"has {ours!r}")
 
     def _load_episodes(self) -> list[dict]:
-        files = sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
-        rows = sorted((r for p in files for r in read_rows(p)), key=lambda r: r["episode_index"])
-        if [r["episode_index"] for r in rows] != list(range(len(rows))):
-            raise DatasetError(f"episode indices in {self.root}/meta/episodes are not 0..N-1")
+        rows = episode_rows(self.root)
+        for r in rows:                              # resuming onto missing frames would hide the loss
+            for kind, path in self._paths(r["episode_index"]).items():
+                if not path.is_file():
+                    raise DatasetError(f"{self.root}: episode {r['episode_index']} (seed {r.get('seed')}) has no "
+                                       f"{kind} file {path}; rebuild the dataset (`haf-drake regenerate`)")
         return rows
 
     def _load_tasks(self) -> dict[str, int]:
@@ -478,8 +489,7 @@ def validate_dataset(root: str | Path) -> dict:
 def _validate(root: Path) -> dict:
     info = read_json(root / "meta" / "info.json")
     read_json(root / "meta" / "stats.json")
-    files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
-    rows = sorted((r for p in files for r in read_rows(p)), key=lambda r: r["episode_index"])
+    rows = episode_rows(root)
     tasks_path = root / "meta" / "tasks.parquet"
     tasks = {r["task"] for r in read_rows(tasks_path)} if tasks_path.exists() else set()
     frames = 0

@@ -130,3 +130,49 @@ def test_collection_skips_the_evaluation_seeds(tmp_path):
     seeds = [json.loads(line)["seed"] for line in (out / "meta" / "haf_attempts.jsonl").read_text().splitlines()]
     assert summary["kept"] == 2 and seeds == [99, 200]
     assert not set(seeds) & set(EVAL_SEEDS)
+
+
+def test_a_dataset_missing_its_frames_is_refused_and_regenerated_from_its_meta(tmp_path, capsys):
+    """`regenerate` rolls each kept episode out again from meta/ alone (seed, noise, limit) and
+    compares it with its recorded statistics; a collection resumed onto missing files is refused."""
+    import shutil
+
+    from haf_drake.cli import main
+    from policies.lerobot import DatasetError
+
+    src, out = tmp_path / "src", tmp_path / "rebuilt"
+    collect("toy_storage", 2, src, keep_failed=True, duration=0.5, noise=0.02, first_seed=3, progress=False)
+    shutil.rmtree(src / "data")                                       # the frames lost, the meta kept
+    with pytest.raises(DatasetError, match="regenerate"):
+        collect("toy_storage", 3, src, keep_failed=True, duration=0.5, progress=False)
+    with pytest.raises(DatasetError, match="missing file"):
+        validate_dataset(src)
+
+    assert main(["regenerate", str(src), "--out", str(out), "--json", str(tmp_path / "r.json")]) == 0
+    summary = json.loads((tmp_path / "r.json").read_text())
+    assert summary["regenerated"] == summary["same_length"] == 2 and summary["lost"] == []
+    assert summary["max_action_mean_diff"] < 1e-5 and summary["max_state_mean_diff"] < 1e-5
+    assert validate_dataset(out)["episodes"] == 2
+    rows = [json.loads(line) for line in (out / "meta" / "haf_regenerated.jsonl").read_text().splitlines()]
+    assert [r["seed"] for r in rows] == [3, 4] and all(r["new_length"] == r["length"] == 10 for r in rows)
+    again = DemoDataset(out, horizon=10).episode_arrays(1)
+    assert again["action"].shape == (10, 25)
+    assert main(["regenerate", str(src), "--out", str(out)]) == 0    # resumed: nothing left to roll out
+    capsys.readouterr()
+    assert main(["regenerate", str(src), "--out", str(src)]) == 2 and "another folder" in capsys.readouterr().err
+
+
+def test_git_keeps_the_frames_of_committed_datasets():
+    """The frames of a committed dataset (data/*.parquet) are not ignored: they were, by a
+    top-level `data/` pattern, and every clone lost them."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    if shutil.which("git") is None or not (repo / ".git").exists():
+        pytest.skip("not a git checkout")
+    for path in ("datasets/any/data/chunk-000/file-000.parquet", "datasets/any/meta/info.json",
+                 "datasets/any/videos/observation.images.head/chunk-000/file-000.mp4"):
+        ignored = subprocess.run(["git", "check-ignore", "-q", path], cwd=repo).returncode == 0
+        assert not ignored, f"git ignores {path}"

@@ -24,8 +24,8 @@ MAX_SEEDS = 100_000           # more seeds than this in one list is a typo, not 
 # policies.checkpoint and policies.train, policies.steer.steering.STEER_META, haf_drake.experiments.figure7).
 FOLDER_MARKERS = {"dataset": "meta/info.json", "training run": "checkpoints", "checkpoint": "model.safetensors",
                   "steer run": "steer.json", "figure7 grid": "figure7.json"}
-OUT_KINDS = {"collect": "dataset", "train": "training run", "steer": "steer run", "figure7": "figure7 grid",
-             "export": "checkpoint"}
+OUT_KINDS = {"collect": "dataset", "regenerate": "dataset", "train": "training run", "steer": "steer run",
+             "figure7": "figure7 grid", "export": "checkpoint"}
 
 
 def _refuse(text: str, why: str):
@@ -181,6 +181,13 @@ def existing_folder(text: str) -> str:
     """The path of a folder that exists (an input)."""
     if not Path(text).is_dir():
         _refuse(text, "no such folder")
+    return text
+
+
+def dataset_meta(text: str) -> str:
+    """A dataset folder with its meta/info.json (an input)."""
+    if not (Path(text) / FOLDER_MARKERS["dataset"]).is_file():
+        _refuse(text, f"not a dataset folder (no {FOLDER_MARKERS['dataset']})")
     return text
 
 

@@ -63,6 +63,25 @@ def _attempted(out: Path, kept: set[int]) -> dict[int, dict]:
     return done
 
 
+def _attempt_row(r: dict, takeover: str | None) -> dict:
+    """The attempts-log row of a rollout result (less `kept`)."""
+    row = {k: r[k] for k in ("seed", "score", "milestones", "fell", "duration_s", "wall_time_s")}
+    if takeover is not None:
+        row.update(takeover=takeover, **{k: r[k] for k in TAKEOVER_KEYS})
+    return row
+
+
+def _add_episode(writer, r: dict, ok: bool, takeover: str | None) -> None:
+    """Write a recorded rollout result as the next episode."""
+    rec = r["recording"]
+    writer.add_episode(rec["frames"], rec["state"], rec["action"], r["instruction"], seed=r["seed"],
+                       score=r["score"], milestones=r["milestones"], success=ok, fell=r["fell"], ood=r["ood"],
+                       extras={"observation.privileged.object_poses": rec["object_poses"], ORACLE_KEY: rec["oracle"]},
+                       info={k: r[k] for k in ("milestone_times_s", "duration_s", "noise")}
+                       | ({} if takeover is None else
+                          {"takeover": takeover, **{k: r[k] for k in TAKEOVER_KEYS if k != "taken_over"}}))
+
+
 def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", noise: float = 0.0,
             keep_failed: bool = False, workers: int = 1, backend: str = "serial", ray_address: str | None = None,
             max_attempts_factor: float = 2.0, first_seed: int = 0, duration: float | None = None,
@@ -100,22 +119,13 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
         if is_error(r):
             print(f"rollout failed: {r['error']}")
             return
-        rec = r.pop("recording")
         ok = success(r) and (takeover is None or r["taken_over"])
-        row = {k: r[k] for k in ("seed", "score", "milestones", "fell", "duration_s", "wall_time_s")}
-        if takeover is not None:
-            row.update(takeover=takeover, **{k: r[k] for k in TAKEOVER_KEYS})
-        row["kept"] = (ok or keep_failed) and len(rec["action"]) > 0
+        row = _attempt_row(r, takeover)
+        row["kept"] = (ok or keep_failed) and len(r["recording"]["action"]) > 0
         attempted[r["seed"]] = row
         write_jsonl(_attempts_path(out), attempted.values())   # first: the episode's meta row then commits it
         if row["kept"]:
-            writer.add_episode(rec["frames"], rec["state"], rec["action"], r["instruction"], seed=r["seed"],
-                               score=r["score"], milestones=r["milestones"], success=ok, fell=r["fell"],
-                               ood=r["ood"], extras={"observation.privileged.object_poses": rec["object_poses"],
-                                                                   ORACLE_KEY: rec["oracle"]},
-                               info={k: r[k] for k in ("milestone_times_s", "duration_s", "noise")}
-                               | ({} if takeover is None else
-                                  {"takeover": takeover, **{k: r[k] for k in TAKEOVER_KEYS if k != "taken_over"}}))
+            _add_episode(writer, r, ok, takeover)
             kept.add(r["seed"])
 
     todo = iter(s for s in seeds if s not in attempted and s not in kept)
@@ -133,3 +143,78 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
             "success_rate": float(np.mean([success(r) for r in rows])) if rows else None,
             "wall_time_s": time.perf_counter() - t0,                  # this call, all workers together
             "rollout_time_s": float(sum(r["wall_time_s"] for r in rows)) if rows else 0.0}  # every attempt, summed
+
+
+def regenerate(src: str | Path, out: str | Path, *, workers: int = 1, backend: str = "serial",
+               ray_address: str | None = None, progress: bool = True, qp_solver: str = "osqp") -> dict:
+    """Roll the kept episodes of the collection `src` out again into `out` (resumable), each with
+    its recorded seed, noise, takeover policy and switch time, in `src`'s episode order, and
+    compare each with its recorded length and statistics (`src` needs only its meta folder).
+
+    The attempts log of `src` is carried over, so collecting on into `out` tries the same seeds
+    next. An episode that no longer ends as it did (a success failing) is left out and reported."""
+    from policies.lerobot import episode_rows, read_json
+
+    from ..tasks.specs import load_task
+
+    src, out = Path(src), Path(out)
+    if src.resolve() == out.resolve():
+        raise ValueError(f"regenerate into another folder than {src}")
+    info = read_json(src / "meta" / "info.json")
+    task, robot = info["haf_task"], info["robot_type"]
+    limit = load_task(task).duration
+    episodes = episode_rows(src)
+    logged = {int(r["seed"]): r for r in _attempted(src, {int(e["seed"]) for e in episodes}).values()}
+    writer = _writer(out, task, robot)
+    done = writer.finished_seeds()
+    t0 = time.perf_counter()
+    todo, configs = [], []
+    for e in episodes:
+        seed, extra = int(e["seed"]), json.loads(e["info"] or "{}")
+        if seed in done:
+            continue
+        takeover = extra.get("takeover")
+        cut = float(extra["duration_s"])            # a kept failure ran to its limit; a success ends itself
+        configs.append(RolloutConfig(task, seed, noise=float(extra.get("noise") or 0.0), robot=robot, record=True,
+                                     duration=max(limit, cut + 10.0) if e["success"] else cut, qp_solver=qp_solver,
+                                     policy=takeover or "scripted",
+                                     takeover_at=None if takeover is None else float(extra["switch_t"])))
+        todo.append((e, takeover))
+    checks, pending = [], {}
+    path = out / "meta" / "haf_regenerated.jsonl"
+    previous = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+
+    def on_result(i, r):                              # written in src's order, whatever order they finish in
+        pending[i] = r
+        while len(checks) in pending:
+            j = len(checks)
+            res, (e, takeover) = pending.pop(j), todo[j]
+            check = {"episode": int(e["episode_index"]), "seed": int(e["seed"]), "length": int(e["length"])}
+            if is_error(res):
+                check |= {"kept": False, "error": res["error"]}
+            else:
+                ok = success(res) and (takeover is None or res["taken_over"])
+                keep = ok or not e["success"]         # it ends as the original did (a kept failure too)
+                rec = res["recording"]
+                check |= {"new_length": len(rec["action"]), "kept": bool(keep),
+                          **{f"{name}_mean_diff": float(np.abs(np.mean(np.asarray(rec[name], np.float64), axis=0)
+                                                                - np.asarray(e[f"stats/{key}/mean"])).max())
+                             for name, key in (("action", "action"), ("state", "observation.state"))}}
+                logged[check["seed"]] = _attempt_row(res, takeover) | {"kept": bool(keep)}
+                write_jsonl(_attempts_path(out), [logged[s] for s in sorted(logged)])
+                if keep:
+                    _add_episode(writer, res, ok, takeover)
+            checks.append(check)
+            write_jsonl(path, previous + checks)
+
+    if configs:
+        run_map(rollout_worker, configs, backend=backend, workers=workers, ray_address=ray_address,
+                progress=progress, desc=f"regenerate {src.name}", on_result=on_result)
+    rows = previous + checks
+    same = [c for c in rows if c.get("kept") and c["new_length"] == c["length"]]
+    return {"src": str(src), "out": str(out), "task": task, "episodes": len(episodes),
+            "regenerated": writer.num_episodes, "lost": [c["seed"] for c in rows if not c.get("kept")],
+            "same_length": len(same),
+            "max_action_mean_diff": max((c["action_mean_diff"] for c in same), default=None),
+            "max_state_mean_diff": max((c["state_mean_diff"] for c in same), default=None),
+            "wall_time_s": time.perf_counter() - t0}
