@@ -237,7 +237,7 @@ def cmd_collect(args) -> int:
                       keep_failed=args.keep_failed, workers=args.workers, backend=resolve_backend(args),
                       ray_address=args.ray_address, first_seed=args.first_seed, duration=args.duration,
                       qp_solver=args.qp_solver, allow_eval_seeds=args.allow_eval_seeds,
-                      takeover=args.takeover, switch_window=args.switch_window)
+                      takeover=args.takeover, switch_window=args.switch_window, samples=args.samples)
     print_table(summary, title=f"collect {args.task}")
     _write(args, summary)
     return 0
@@ -604,6 +604,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "expert's segment of successful episodes is kept")
     p.add_argument("--switch-window", type=t.window, metavar="A-B",
                    help="--takeover: switch times drawn uniformly in A-B simulated seconds; default: 4-16")
+    _samples_arg(p)
     _robot(p)
     _outputs(p, "write the collection summary to PATH")
     _qp_solver_arg(p, "osqp")

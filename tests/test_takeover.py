@@ -76,8 +76,14 @@ def test_collect_takeover_keeps_successes_only_and_refuses_mixing(tmp_path):
     row = json.loads((out / "meta" / "haf_attempts.jsonl").read_text().splitlines()[0])
     assert row["taken_over"] and 0.5 <= row["switch_t"] <= 1.0 and row["takeover"] == f"flow:{run}"
     assert row["resumed_from"] == 0                                   # nothing reached by 1 s: the whole script
+    assert row["samples"] == 1
     with pytest.raises(ValueError, match="takeover="):
         collect("toy_storage", 1, out, duration=1.0, progress=False)  # a plain collection into it
+    with pytest.raises(ValueError, match="samples=1, not 2"):       # the learner sampled otherwise
+        collect("toy_storage", 2, out, takeover=f"flow:{run}", switch_window=(0.5, 1.0), duration=2.0,
+                samples=2, progress=False)
+    with pytest.raises(ValueError, match="--takeover"):
+        collect("toy_storage", 1, tmp_path / "plain", samples=4, progress=False)
     with pytest.raises(FileNotFoundError, match="no run folder"):
         collect("toy_storage", 1, tmp_path / "x", takeover="flow:/nonexistent", progress=False)
 

@@ -63,15 +63,15 @@ def _attempted(out: Path, kept: set[int]) -> dict[int, dict]:
     return done
 
 
-def _attempt_row(r: dict, takeover: str | None) -> dict:
+def _attempt_row(r: dict, takeover: str | None, samples: int) -> dict:
     """The attempts-log row of a rollout result (less `kept`)."""
     row = {k: r[k] for k in ("seed", "score", "milestones", "fell", "duration_s", "wall_time_s")}
     if takeover is not None:
-        row.update(takeover=takeover, **{k: r[k] for k in TAKEOVER_KEYS})
+        row.update(takeover=takeover, samples=samples, **{k: r[k] for k in TAKEOVER_KEYS})
     return row
 
 
-def _add_episode(writer, r: dict, ok: bool, takeover: str | None) -> None:
+def _add_episode(writer, r: dict, ok: bool, takeover: str | None, samples: int) -> None:
     """Write a recorded rollout result as the next episode."""
     rec = r["recording"]
     writer.add_episode(rec["frames"], rec["state"], rec["action"], r["instruction"], seed=r["seed"],
@@ -79,38 +79,45 @@ def _add_episode(writer, r: dict, ok: bool, takeover: str | None) -> None:
                        extras={"observation.privileged.object_poses": rec["object_poses"], ORACLE_KEY: rec["oracle"]},
                        info={k: r[k] for k in ("milestone_times_s", "duration_s", "noise")}
                        | ({} if takeover is None else
-                          {"takeover": takeover, **{k: r[k] for k in TAKEOVER_KEYS if k != "taken_over"}}))
+                          {"takeover": takeover, "samples": samples,
+                           **{k: r[k] for k in TAKEOVER_KEYS if k != "taken_over"}}))
 
 
 def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", noise: float = 0.0,
             keep_failed: bool = False, workers: int = 1, backend: str = "serial", ray_address: str | None = None,
             max_attempts_factor: float = 2.0, first_seed: int = 0, duration: float | None = None,
             progress: bool = True, qp_solver: str = "osqp", allow_eval_seeds: bool = False,
-            takeover: str | None = None, switch_window: tuple[float, float] | None = None) -> dict:
+            takeover: str | None = None, switch_window: tuple[float, float] | None = None,
+            samples: int = 1) -> dict:
     """Collect `episodes` demonstrations of `task` into `out` (resumable; one seed per episode).
 
     Seeds run from `first_seed` upwards, skipping the evaluation seeds (EVAL_SEEDS, 100-199)
     unless `allow_eval_seeds`; at most `max_attempts_factor` x `episodes` seeds are tried.
     `takeover` (a policy name): expert takeover (:mod:`haf_drake.agents.takeover`): that policy drives until a
     seeded switch time in `switch_window`, the expert finishes; only its segment is kept, and
-    only when the whole task succeeds."""
+    only when the whole task succeeds; `samples`: flow samples averaged into each of its chunks
+    (as `eval --samples`)."""
     from ..agents.takeover import DEFAULT_WINDOW, switch_time
     from ..tasks.specs import load_task
 
     load_task(task)                                    # unknown task: the valid ones are listed
     window = tuple(switch_window or DEFAULT_WINDOW)
+    if takeover is None and samples != 1:
+        raise ValueError("samples is a setting of the --takeover policy: collect without one runs the expert")
     if takeover is not None:
-        make_policy(takeover, 0)                       # an unknown policy or missing run: refused now
+        make_policy(takeover, 0, samples=samples)      # an unknown policy or missing run: refused now
         switch_time(0, window)                         # a bad window: refused now
     t0 = time.perf_counter()
     out = Path(out)
     writer = _writer(out, task, robot)                 # refuses a folder of another task or robot
     kept = set(writer.finished_seeds())
     attempted = _attempted(out, kept)
-    others = {r.get("takeover") for r in attempted.values()} - {takeover}
-    if others:
-        raise ValueError(f"{out} holds episodes collected with takeover={others.pop()!r}, not {takeover!r}: "
-                         "use another folder")
+    for key, value in (("takeover", takeover), ("samples", samples if takeover else None)):
+        others = {r.get(key, 1 if key == "samples" and r.get("takeover") else None)
+                  for r in attempted.values()} - {value}
+        if others:
+            raise ValueError(f"{out} holds episodes collected with {key}={others.pop()!r}, not {value!r}: "
+                             "use another folder")
     skipped = () if allow_eval_seeds else EVAL_SEEDS
     budget = int(np.ceil(episodes * max_attempts_factor))
     seeds = list(itertools.islice((s for s in itertools.count(first_seed) if s not in skipped), budget))
@@ -120,18 +127,18 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
             print(f"rollout failed: {r['error']}")
             return
         ok = success(r) and (takeover is None or r["taken_over"])
-        row = _attempt_row(r, takeover)
+        row = _attempt_row(r, takeover, samples)
         row["kept"] = (ok or keep_failed) and len(r["recording"]["action"]) > 0
         attempted[r["seed"]] = row
         write_jsonl(_attempts_path(out), attempted.values())   # first: the episode's meta row then commits it
         if row["kept"]:
-            _add_episode(writer, r, ok, takeover)
+            _add_episode(writer, r, ok, takeover, samples)
             kept.add(r["seed"])
 
     todo = iter(s for s in seeds if s not in attempted and s not in kept)
     while len(kept) < episodes:
         batch = [RolloutConfig(task, seed, noise=noise, robot=robot, record=True, duration=duration,
-                               qp_solver=qp_solver, policy=takeover or "scripted",
+                               qp_solver=qp_solver, policy=takeover or "scripted", samples=samples,
                                takeover_at=None if takeover is None else switch_time(seed, window))
                  for seed in itertools.islice(todo, episodes - len(kept))]
         if not batch:
@@ -173,13 +180,13 @@ def regenerate(src: str | Path, out: str | Path, *, workers: int = 1, backend: s
         seed, extra = int(e["seed"]), json.loads(e["info"] or "{}")
         if seed in done:
             continue
-        takeover = extra.get("takeover")
+        takeover, samples = extra.get("takeover"), int(extra.get("samples", 1))
         cut = float(extra["duration_s"])            # a kept failure ran to its limit; a success ends itself
         configs.append(RolloutConfig(task, seed, noise=float(extra.get("noise") or 0.0), robot=robot, record=True,
                                      duration=max(limit, cut + 10.0) if e["success"] else cut, qp_solver=qp_solver,
-                                     policy=takeover or "scripted",
+                                     policy=takeover or "scripted", samples=samples,
                                      takeover_at=None if takeover is None else float(extra["switch_t"])))
-        todo.append((e, takeover))
+        todo.append((e, takeover, samples))
     checks, pending = [], {}
     path = out / "meta" / "haf_regenerated.jsonl"
     previous = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
@@ -188,7 +195,7 @@ def regenerate(src: str | Path, out: str | Path, *, workers: int = 1, backend: s
         pending[i] = r
         while len(checks) in pending:
             j = len(checks)
-            res, (e, takeover) = pending.pop(j), todo[j]
+            res, (e, takeover, samples) = pending.pop(j), todo[j]
             check = {"episode": int(e["episode_index"]), "seed": int(e["seed"]), "length": int(e["length"])}
             if is_error(res):
                 check |= {"kept": False, "error": res["error"]}
@@ -200,10 +207,10 @@ def regenerate(src: str | Path, out: str | Path, *, workers: int = 1, backend: s
                           **{f"{name}_mean_diff": float(np.abs(np.mean(np.asarray(rec[name], np.float64), axis=0)
                                                                 - np.asarray(e[f"stats/{key}/mean"])).max())
                              for name, key in (("action", "action"), ("state", "observation.state"))}}
-                logged[check["seed"]] = _attempt_row(res, takeover) | {"kept": bool(keep)}
+                logged[check["seed"]] = _attempt_row(res, takeover, samples) | {"kept": bool(keep)}
                 write_jsonl(_attempts_path(out), [logged[s] for s in sorted(logged)])
                 if keep:
-                    _add_episode(writer, res, ok, takeover)
+                    _add_episode(writer, res, ok, takeover, samples)
             checks.append(check)
             write_jsonl(path, previous + checks)
 
