@@ -173,7 +173,9 @@ def regenerate(src: str | Path, out: str | Path, *, workers: int = 1, backend: s
     episodes = episode_rows(src)
     logged = {int(r["seed"]): r for r in _attempted(src, {int(e["seed"]) for e in episodes}).values()}
     writer = _writer(out, task, robot)
-    done = writer.finished_seeds()
+    path = out / "meta" / "haf_regenerated.jsonl"
+    previous = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+    done = writer.finished_seeds() | {int(c["seed"]) for c in previous}    # kept, or tried and lost
     t0 = time.perf_counter()
     todo, configs = [], []
     for e in episodes:
@@ -188,8 +190,6 @@ def regenerate(src: str | Path, out: str | Path, *, workers: int = 1, backend: s
                                      takeover_at=None if takeover is None else float(extra["switch_t"])))
         todo.append((e, takeover, samples))
     checks, pending = [], {}
-    path = out / "meta" / "haf_regenerated.jsonl"
-    previous = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
 
     def on_result(i, r):                              # written in src's order, whatever order they finish in
         pending[i] = r
