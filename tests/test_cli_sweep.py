@@ -26,8 +26,8 @@ from haf_drake.cli import build_parser, main
 from haf_drake.experiments import argtypes
 from haf_drake.experiments.report import write_json
 
-SUBCOMMANDS = {"sim", "collect", "train", "probe", "export", "dataset", "eval", "steer", "figure7", "demo", "pushes",
-               "bench"}
+SUBCOMMANDS = {"sim", "collect", "regenerate", "train", "probe", "export", "dataset", "eval", "steer", "figure7",
+               "demo", "pushes", "bench"}
 
 TRAIN = ["train", "--policy", "flow", "--data", "{root}/dataset", "--out", "{root}/new_run"]
 STEER = ["steer", "--vla", "{root}/ck_text", "--method", "haf-steer", "--task", "toy_storage",
@@ -82,6 +82,11 @@ CASES = [
     ([*COLLECT[:4], "-3", *COLLECT[5:]], ["--episodes", "'-3'"]),
     (["collect", "--task", "dishes", "--episodes", "2", "--out", "{root}/x"], ["dishes"]),
     (["collect", "--task", "toy_storage", "--out", "{root}/x"], ["--episodes"]),
+    (COLLECT + ["--samples", "2"], ["samples", "--takeover"]),
+    # --- regenerate
+    (["regenerate", "{root}/nowhere", "--out", "{root}/x"], ["nowhere", "not a dataset folder"]),
+    (["regenerate", "{root}/dataset"], ["--out"]),
+    (["regenerate", "{root}/dataset", "--out", "{root}/dataset"], ["another folder"]),
     ([*COLLECT[:-1], "{root}/a_file"], ["--out", "a_file", "not a folder"]),
     ([*COLLECT[:-1], "{root}/a_run"], ["--out", "a_run", "training run", "--force"]),
     ([*COLLECT[:-1], "{root}/steer_run"], ["steer_run", "steer run"]),
