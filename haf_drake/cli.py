@@ -403,6 +403,15 @@ def cmd_dataset(args) -> int:
 TRAIN_KINDS = ("flow", "haf", "haf-alljoint", "haf-armfirst", "act")
 
 
+def _added_state_features(base: dict[str, int], given: dict[str, int]) -> dict[str, int] | None:
+    """The state features `given` appends to a base model's (empty when equal), or None when the
+    base's are not its leading ones."""
+    head = dict(list(given.items())[:len(base)])
+    if head != base:
+        return None
+    return dict(list(given.items())[len(base):])
+
+
 def _training_data(data: list[str], spec, horizon: int, cache_gb: float | None, oracle: bool, arm_space: str):
     """The demonstration datasets as a model of that kind reads them, and the HandSpace of a
     hand-space model (else None). The decoded-video cache holds the whole data unless
@@ -471,7 +480,7 @@ def cmd_train(args) -> int:
     import torch
 
     from policies import checkpoint as ckpt
-    from policies.factory import build_policy, haf_from_flow
+    from policies.factory import build_policy, haf_from_flow, with_extra_state
     from policies.layout import ActionLayout
     from policies.train import TrainConfig, held_out_episodes, split_dataset, train
 
@@ -500,13 +509,17 @@ def cmd_train(args) -> int:
     if args.init:
         base_ckpt = ckpt.load(args.init, expect_layout=layout, expect_robot=spec.name,
                               expect_state_dim=ds.state_features["observation.state"])
-        if ckpt.state_features(base_ckpt.meta) != ds.state_features:
-            raise ValueError(f"--init {args.init} reads state {ckpt.state_features(base_ckpt.meta)}, these "
-                             f"datasets give {ds.state_features} (--oracle must match the base model's)")
+        base_features = ckpt.state_features(base_ckpt.meta)
+        added = _added_state_features(base_features, ds.state_features)
+        if added is None:
+            raise ValueError(f"--init {args.init} reads state {base_features}, these datasets give "
+                             f"{ds.state_features} (a vision base takes --oracle; an oracle base needs it)")
         base = base_ckpt.model
+        if added:                     # a vision base fine-tuned with --oracle: its oracle numbers become new tokens
+            base = with_extra_state(base, sum(added.values()), seed=args.seed)
         model = haf_from_flow(base, args.policy) if args.policy.startswith("haf") else base
         if not args.renormalize:      # fine-tuning keeps the units the base model was trained in
-            normalizer = base_ckpt.normalizer
+            normalizer = base_ckpt.normalizer.extended("state", normalizer) if added else base_ckpt.normalizer
     else:
         sizes = {} if args.image_size is None else {"image_size": args.image_size}
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
@@ -646,7 +659,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "default: sampled")
     p.add_argument("--oracle", action="store_true",
                    help="oracle-perception variant: the target item's grasp point and its goal, in the pelvis "
-                        "heading frame (privileged simulator poses), appended to the state")
+                        "heading frame (privileged simulator poses), appended to the state; with a vision --init, "
+                        "they become new state tokens beside its trained ones")
     p.add_argument("--arm-space", choices=("joint", "hand"), default="joint",
                    help="hand: each arm's joint targets are learned with its gripper pose relative to the "
                         "pelvis (relabelled by forward kinematics), which the closed loop reaches by inverse "

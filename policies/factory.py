@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
+import torch
 from torch import nn
 
 from .configs import ACTConfig, FlowVLAConfig
@@ -59,3 +60,23 @@ def haf_from_flow(flow_model: nn.Module, kind: str = "haf") -> nn.Module:
         raise ValueError(f"--init needs a single-stage flow checkpoint, got "
                          f"{getattr(flow_model, 'kind', None)!r}")
     return HAFVLA.from_flow_vla(flow_model, HAF_VARIANT_OF_KIND[kind])
+
+
+def with_extra_state(flow_model: nn.Module, extra_dims: int, seed: int = 0) -> nn.Module:
+    """The same single-stage flow VLA reading `extra_dims` more state numbers, appended to its
+    state: each a new state token whose per-dimension embedding is drawn as a new model's
+    (seeded); every trained weight is kept. Fine-tuning an oracle-perception variant from a
+    vision model uses it (its 6 oracle numbers become 6 more state tokens)."""
+    if getattr(flow_model, "kind", None) != "flow":
+        raise ValueError(f"extra state tokens need a single-stage flow model, got "
+                         f"{getattr(flow_model, 'kind', None)!r}")
+    if extra_dims < 1:
+        raise ValueError(f"extra_dims must be positive, got {extra_dims}")
+    backbone = flow_model.backbone
+    old = backbone.state.dim_embed
+    g = torch.Generator().manual_seed(seed)
+    new = torch.randn(extra_dims, old.shape[1], generator=g) * 0.02
+    backbone.state.dim_embed = nn.Parameter(torch.cat([old.detach(), new.to(old)]))
+    backbone.state_dim += extra_dims
+    flow_model.state_dim += extra_dims
+    return flow_model

@@ -112,6 +112,17 @@ class Normalizer:
         norm.require(required)
         return norm
 
+    def extended(self, key: str, other: "Normalizer") -> "Normalizer":
+        """A copy whose `key` statistics keep this normalizer's for its dimensions and take
+        `other`'s for the dimensions beyond them (a model given more state inputs keeps the
+        units its trained ones were learned in)."""
+        mine, theirs = self.stats[key], other.stats[key]
+        if theirs.dim <= mine.dim:
+            raise ValueError(f"{key!r}: {theirs.dim} dimensions do not extend {mine.dim}")
+        joined = FeatureStats(*(np.concatenate([getattr(mine, f), getattr(theirs, f)[mine.dim:]])
+                                for f in ("mean", "std", "q01", "q99")))
+        return Normalizer({**self.stats, key: joined}, self.modes)
+
     def require(self, keys: Iterable[str], dims: Mapping[str, int] | None = None) -> None:
         """Raise unless statistics exist for ``keys`` (with the given dimensions)."""
         missing = [k for k in keys if k not in self.stats]

@@ -81,10 +81,18 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     meta = ckpt.read_meta(oracle_run)
     assert meta["state_dim"] == 44 and ckpt.state_features(meta) == {
         "observation.state": 38, "observation.privileged.oracle": 6}
+    # A vision base fine-tuned with --oracle reads them as new tokens, in the base's units for the rest.
+    widened = tmp_path / "widened"
+    assert main(["train", "--policy", "flow", "--oracle", "--init", str(run), "--data", str(out),
+                 "--out", str(widened), "--steps", "1", "--batch-size", "4"]) == 0
+    meta = ckpt.read_meta(widened)
+    assert meta["state_dim"] == 44 and ckpt.state_features(meta)["observation.privileged.oracle"] == 6
+    base_state, wide_state = ckpt.load(run).normalizer.stats["state"], ckpt.load(widened).normalizer.stats["state"]
+    assert wide_state.dim == 44 and np.array_equal(wide_state.mean[:38], base_state.mean[:38])
     capsys.readouterr()
-    assert main(["train", "--policy", "flow", "--oracle", "--init", str(run), "--data", str(out),   # a vision base
-                 "--out", str(tmp_path / "mixed"), "--steps", "1", "--batch-size", "4"]) == 2      # cannot start it
-    assert "--oracle must match" in capsys.readouterr().err
+    assert main(["train", "--policy", "flow", "--init", str(oracle_run), "--data", str(out),   # an oracle base
+                 "--out", str(tmp_path / "mixed"), "--steps", "1", "--batch-size", "4"]) == 2  # needs --oracle
+    assert "an oracle base needs it" in capsys.readouterr().err
 
     # Hand space: the arms' joint targets plus their gripper poses, 43 channels; not from a joint base.
     hand_run = tmp_path / "hand"

@@ -1,5 +1,6 @@
 """Single-stage flow VLA: losses, prefix cache, determinism."""
 
+import pytest
 import torch
 from policy_helpers import STATE_DIM, make_batch, make_obs, wake_zero_init
 
@@ -138,3 +139,45 @@ def test_base_preset_has_pi05_proportions(layout):
     assert prefix > 10 * expert and 3e6 < prefix + expert < 15e6
     assert m.backbone.image.num_tokens == 784                  # pi0.5: three 256-token views
     assert cfg.vision_layers == 1.5 * cfg.depth                 # SigLIP 27 layers : Gemma 18
+
+
+def test_extra_state_tokens_keep_the_trained_weights_and_are_read(layout):
+    from policies.factory import with_extra_state
+
+    m = tiny_flow(layout)
+    trained = {k: v.clone() for k, v in m.state_dict().items()}
+    wide = with_extra_state(m, 2, seed=1)
+    assert wide.state_dim == wide.backbone.state_dim == STATE_DIM + 2
+    for k, v in wide.state_dict().items():          # every trained weight kept; two embedding rows added
+        old = trained[k]
+        assert torch.equal(v[:old.shape[0]], old) and (v.shape == old.shape or k.endswith("dim_embed"))
+    obs = make_obs()
+    extra = torch.randn(3, 2, generator=torch.Generator().manual_seed(5))
+    near = dict(obs, state=torch.cat([obs["state"], extra], 1))
+    far = dict(obs, state=torch.cat([obs["state"], extra + 2.0], 1))
+    a = wide.sample_actions(near, generator=torch.Generator().manual_seed(3))
+    b = wide.sample_actions(far, generator=torch.Generator().manual_seed(3))
+    assert a.shape == (3, 16, 25) and not torch.allclose(a, b)       # the new tokens reach the actions
+    batch = make_batch(layout)
+    batch["state"] = near["state"]
+    wide.train()
+    wide.compute_loss(batch)[0].backward()
+    assert wide.backbone.state.dim_embed.grad[STATE_DIM:].abs().sum() > 0
+    with pytest.raises(ValueError, match="positive"):
+        with_extra_state(wide, 0)
+
+
+def test_a_normalizer_extended_keeps_its_units_and_takes_the_new_dims():
+    import numpy as np
+
+    from policies.normalize import FeatureStats, Normalizer
+
+    def norm(mean):
+        mean = np.asarray(mean, float)
+        return Normalizer({"state": FeatureStats(mean, mean + 1, mean - 1, mean + 2)})
+
+    base, data = norm([1.0, 2.0]), norm([9.0, 9.0, 3.0])
+    joined = base.extended("state", data).stats["state"]
+    assert joined.mean.tolist() == [1.0, 2.0, 3.0] and joined.std.tolist() == [2.0, 3.0, 4.0]
+    with pytest.raises(ValueError, match="do not extend"):
+        data.extended("state", base)
