@@ -189,7 +189,7 @@ def test_git_keeps_the_frames_of_committed_datasets():
 # Datasets whose frames were lost (the `data/` ignore) and are being regenerated: each still holds
 # its meta (the recipe) and videos, its rebuilt episodes so far lie in `<name>_regen`, and
 # `haf-drake regenerate datasets/<name> --out datasets/<name>_regen` resumes it.
-AWAITING_REGENERATION = {"basket_transfer_gaze_dart"}
+AWAITING_REGENERATION: set[str] = set()
 
 
 def test_every_committed_dataset_is_whole():
