@@ -14,8 +14,11 @@ from controllers.robot_spec import SpecError
 from haf_drake.tasks.observation import proprio_names
 from haf_drake.tasks.specs import load_task, sample_instance, task_names
 
-# What check_env says of any unbounded or unnormalized Box: advice, not a failure.
-ADVISORY = ("infinity", "we recommend using a symmetric and normalized space")
+# What check_env says of any unbounded or unnormalized Box: advice, not a failure. And "not equal
+# although similar": the checker itself asserts that two seeded steps agree within its tolerance;
+# bit-for-bit equality of two separately built contact simulations is not promised (numpy's
+# reductions can round differently with memory alignment; seen once in CI under load).
+ADVISORY = ("infinity", "we recommend using a symmetric and normalized space", "not equal although similar")
 
 
 def test_env_checker_passes():
