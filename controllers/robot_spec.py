@@ -30,14 +30,27 @@ class Foot:
 
 
 @dataclass(frozen=True)
+class Frame:
+    """A frame the URDF lacks: a massless link welded to `parent` at `xyz`, `rpy` (URDF origin)."""
+
+    parent: str
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
 class Gripper:
+    """One hand's grip: the driver `joint` the grip channel commands, and what it moves."""
+
     joint: str
     open: float
     closed: float
-    fingers: tuple[str, ...] = ()
+    fingers: tuple[str, ...] = ()                    # links that get a contact pad
     frame: str = ""                                  # the gripper's base frame
     grasp_point: tuple[float, float, float] = (0.0, 0.0, 0.0)  # between the closed fingers, in `frame`
     effort: float | None = None                      # N m, replaces the URDF's effort limit of `joint`
+    synergy: dict[str, float] = field(default_factory=dict)  # follower joint -> multiple of `joint`'s angle
+    pad: tuple[float, float, float] = (0.012, 0.018, 0.035)  # finger pad box size (m), at each finger's CoM
 
     def joint_target(self, opening: float) -> float:
         """Joint angle for an opening in [0, 1] (0 closed, 1 open)."""
@@ -71,6 +84,7 @@ class RobotSpec:
     nominal_posture: dict[str, float]
     torque_limit_scale: float
     channels: tuple[CommandChannel, ...] = field(default=())
+    frames: dict[str, Frame] = field(default_factory=dict)   # added to the URDF before anything else
 
     @property
     def command_dim(self) -> int:
@@ -109,6 +123,38 @@ def _number(value: Any, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise SpecError(f"{where}: expected a number, got {value!r}")
     return float(value)
+
+
+def _triple(value: Any, where: str) -> tuple[float, float, float]:
+    return tuple(_number(v, where) for v in value)  # (its length was checked by check_fields)
+
+
+def _gripper(g: dict, where: str) -> Gripper:
+    driver = str(_require(g, "joint", where))
+    synergy = {str(k): _number(v, f"{where}.synergy.{k}") for k, v in g.get("synergy", {}).items()}
+    if driver in synergy:
+        raise SpecError(f"{where}.synergy: {driver!r} is the driver joint, it cannot follow itself")
+    pad = _triple(g.get("pad", Gripper.pad), where + ".pad")
+    if min(pad) <= 0.0:
+        raise SpecError(f"{where}.pad: sizes must be > 0, got {list(pad)}")
+    return Gripper(joint=driver,
+                   open=_number(_require(g, "open", where), where + ".open"),
+                   closed=_number(_require(g, "closed", where), where + ".closed"),
+                   fingers=tuple(g.get("fingers", ())),
+                   frame=str(g.get("frame", "")),
+                   effort=_number(g["effort"], where + ".effort") if "effort" in g else None,
+                   grasp_point=_triple(g.get("grasp_point", (0.0, 0.0, 0.0)), where + ".grasp_point"),
+                   synergy=synergy, pad=pad)
+
+
+def _frames(frames: dict, source: str) -> dict[str, Frame]:
+    out = {}
+    for name, f in frames.items():
+        where = f"{source}: frames.{name}"
+        out[str(name)] = Frame(parent=str(_require(f, "parent", where)),
+                               xyz=_triple(f.get("xyz", (0.0, 0.0, 0.0)), where + ".xyz"),
+                               rpy=_triple(f.get("rpy", (0.0, 0.0, 0.0)), where + ".rpy"))
+    return out
 
 
 def file_schema() -> dict:
@@ -166,24 +212,14 @@ def parse_spec(data: dict, source: str = "<spec>") -> RobotSpec:
                             _number(half[1], source + ": foot_half_size[1]")),
             foot_contact_radius=_number(data.get("foot_contact_radius", 0.005), source + ": foot_contact_radius"),
             hands={k: str(v) for k, v in _require(data, "hands", source).items()},
-            grippers={side: Gripper(joint=str(_require(g, "joint", f"{source}: grippers.{side}")),
-                                    open=_number(_require(g, "open", f"{source}: grippers.{side}"),
-                                                 f"{source}: grippers.{side}.open"),
-                                    closed=_number(_require(g, "closed", f"{source}: grippers.{side}"),
-                                                   f"{source}: grippers.{side}.closed"),
-                                    fingers=tuple(g.get("fingers", ())),
-                                    frame=str(g.get("frame", "")),
-                                    effort=(_number(g["effort"], f"{source}: grippers.{side}.effort")
-                                            if "effort" in g else None),
-                                    grasp_point=tuple(_number(v, f"{source}: grippers.{side}.grasp_point")
-                                                      for v in g.get("grasp_point", (0.0, 0.0, 0.0))))
-                      for side, g in grippers.items()},
+            grippers={side: _gripper(g, f"{source}: grippers.{side}") for side, g in grippers.items()},
             friction=_number(data.get("friction", 0.4), source + ": friction"),
             max_normal_force=_number(data.get("max_normal_force", 1500.0), source + ": max_normal_force"),
             min_normal_force=_number(data.get("min_normal_force", 5.0), source + ": min_normal_force"),
             nominal_posture={str(k): _number(v, f"{source}: nominal_posture.{k}") for k, v in posture.items()},
             torque_limit_scale=_number(data.get("torque_limit_scale", 1.0), source + ": torque_limit_scale"),
             channels=tuple(channels),
+            frames=_frames(data.get("frames", {}), source),
         )
     except AttributeError as err:  # a field that should be a mapping was not
         raise SpecError(f"{source}: malformed entry ({err})") from err

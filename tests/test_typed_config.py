@@ -12,6 +12,7 @@ from controllers.robot_spec import (
     Camera,
     CommandChannel,
     Foot,
+    Frame,
     Gripper,
     SpecError,
     load_spec_file,
@@ -117,8 +118,11 @@ def test_robot_spec_is_what_the_file_says(robot):
                                   for g in COMMAND_GROUPS for c in raw["commands"].get(g, []))
     assert spec.camera == Camera(**raw["camera"]) and spec.feet == {s: Foot(**f) for s, f in raw["feet"].items()}
     grip = {s: Gripper(**{**g, "fingers": tuple(g.get("fingers", ())),
-                          "grasp_point": tuple(g.get("grasp_point", (0, 0, 0)))}) for s, g in raw["grippers"].items()}
+                          "grasp_point": tuple(g.get("grasp_point", (0, 0, 0))),
+                          "pad": tuple(g.get("pad", Gripper.pad))}) for s, g in raw["grippers"].items()}
     assert spec.grippers == grip and spec.nominal_posture == raw["nominal_posture"] and spec.hands == raw["hands"]
+    assert spec.frames == {n: Frame(**{k: tuple(v) if isinstance(v, list) else v for k, v in f.items()})
+                           for n, f in raw.get("frames", {}).items()}
 
 
 @pytest.mark.parametrize("name", tasks.task_names())
