@@ -1,14 +1,18 @@
-"""Prepare a robot URDF for Drake: what Drake refuses or cannot draw, fixed once, cached.
+"""Prepare a robot URDF for Drake and Pinocchio: what Drake refuses or cannot draw, and what the
+robot spec adds, done once, cached.
 
-The example-robot-data Talos URDF needs four fixes before Drake loads and shows it:
+  * the spec's `frames:` (sole, camera, grasp frames the URDF lacks) are added first, as
+    massless links on fixed joints;
   * mesh collisions are dropped (Drake's convex hulls reject STL) and primitive contact
-    geometry is added instead: corner spheres under each sole, boxes on the fingertips;
-  * the gripper linkage's `<mimic>` joints, fixed in the source, become revolute followers of
-    the gripper joint (Drake couples them, SAP only), so the fingers really close; the
-    Pinocchio variant keeps them fixed (the controller commands only the gripper joint);
-  * every non-fixed joint gets a transmission, so every commanded joint is actuated;
+    geometry is added instead: corner spheres under each sole, a box (the gripper's `pad`) on
+    each finger;
+  * finger followers move with their gripper's driver joint: the source's `<mimic>` joints,
+    fixed there (Talos), become revolute, and the spec's `synergy` joints get a `<mimic>` of the
+    driver (G1); Drake couples them (SAP only), so the fingers really close. The Pinocchio
+    variant has every follower fixed (the controller commands only the driver);
+  * every other non-fixed joint gets a transmission, so every commanded joint is actuated;
   * STL visuals are converted to OBJ in the local cache (Drake's renderer does not draw STL).
-The converted meshes are licensed CC BY-NC-ND with the robot: they stay in the cache.
+Converted meshes keep their robot's licence (Talos: CC BY-NC-ND): they stay in the cache.
 """
 
 from __future__ import annotations
@@ -22,12 +26,11 @@ from policies.atomic import write_atomic
 
 from .paths import cache_dir, example_robot_data_dir
 
-PREP_VERSION = "6"  # bump when the preparation changes, to refresh caches
+PREP_VERSION = "7"  # bump when the preparation changes, to refresh caches
 CONTACT_STIFFNESS = 2.0e5      # N/m per corner sphere
 CONTACT_DISSIPATION = 0.01     # s, SAP relaxation-like Hunt-Crossley dissipation
 FOOT_FRICTION = 1.0
 FINGER_FRICTION = 1.0
-FINGER_BOX = (0.012, 0.018, 0.035)
 DEFAULT_MATERIALS = {
     "LightGrey": "0.7 0.7 0.7 1", "DarkGrey": "0.3 0.3 0.3 1", "Orange": "1.0 0.5 0.1 1",
     "Black": "0.1 0.1 0.1 1", "FlatBlack": "0.1 0.1 0.1 1", "White": "0.95 0.95 0.95 1",
@@ -79,6 +82,45 @@ def _collision(name: str, xyz: tuple[float, ...], geometry: ET.Element, friction
     return col
 
 
+def _add_frames(root: ET.Element, spec: RobotSpec) -> None:
+    """The spec's frames as massless links on fixed joints, in the order the spec lists them."""
+    links = {link.get("name") for link in root.findall("link")}
+    joints = {joint.get("name") for joint in root.findall("joint")}
+    for name, frame in spec.frames.items():
+        joint_name = f"{name}_joint"
+        if name in links or joint_name in joints:
+            raise ValueError(f"robot spec frame {name!r}: the URDF already has a link {name!r} "
+                             f"or a joint {joint_name!r}")
+        if frame.parent not in links:
+            raise ValueError(f"robot spec frame {name!r}: parent {frame.parent!r} is not a link of the URDF "
+                             "nor a frame listed before it")
+        ET.SubElement(root, "link", name=name)
+        joint = ET.SubElement(root, "joint", name=joint_name, type="fixed")
+        ET.SubElement(joint, "origin", xyz=" ".join(map(str, frame.xyz)), rpy=" ".join(map(str, frame.rpy)))
+        ET.SubElement(joint, "parent", link=frame.parent)
+        ET.SubElement(joint, "child", link=name)
+        links.add(name)
+        joints.add(joint_name)
+
+
+def _synergy_followers(root: ET.Element, spec: RobotSpec) -> dict[str, tuple[str, float]]:
+    """follower joint -> (driver joint, multiplier), each checked against the URDF."""
+    joints = {joint.get("name"): joint for joint in root.findall("joint")}
+    out: dict[str, tuple[str, float]] = {}
+    for side, gripper in spec.grippers.items():
+        if gripper.synergy and gripper.joint not in joints:
+            raise ValueError(f"gripper {side}: driver joint {gripper.joint!r} not in the URDF")
+        for name, multiplier in gripper.synergy.items():
+            joint = joints.get(name)
+            if joint is None or joint.get("type") == "fixed" or joint.find("mimic") is not None:
+                raise ValueError(f"gripper {side}: synergy joint {name!r} is not a moving joint of the URDF "
+                                 "without a <mimic>")
+            if name in out:
+                raise ValueError(f"gripper {side}: synergy joint {name!r} already follows {out[name][0]!r}")
+            out[name] = (gripper.joint, multiplier)
+    return out
+
+
 def _sole_offset(root: ET.Element, spec: RobotSpec, side: str) -> tuple[float, float, float]:
     """Position of the sole frame in its parent (foot) body, from the fixed joint."""
     foot = spec.feet[side]
@@ -126,6 +168,7 @@ def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True, variant: str =
     for tag in ("gazebo", "transmission"):
         for el in list(root.findall(tag)):
             root.remove(el)
+    _add_frames(root, spec)
     defined = {m.get("name") for m in root.findall("material")}
     for name, rgba in DEFAULT_MATERIALS.items():
         if name not in defined:
@@ -148,6 +191,7 @@ def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True, variant: str =
             mesh.set("filename", str(path))
 
     efforts = {g.joint: g.effort for g in spec.grippers.values() if g.effort is not None}
+    followers = _synergy_followers(root, spec)
     for joint in root.findall("joint"):
         limit = joint.find("limit")
         if joint.get("name") in efforts and limit is not None:
@@ -155,6 +199,12 @@ def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True, variant: str =
         dynamics = joint.find("dynamics")
         if dynamics is not None and "friction" in dynamics.attrib:
             del dynamics.attrib["friction"]  # Drake models no joint friction; keep both models alike
+        if joint.get("name") in followers:
+            driver, multiplier = followers[joint.get("name")]
+            if variant == "drake":
+                ET.SubElement(joint, "mimic", joint=driver, multiplier=str(multiplier), offset="0")
+            else:
+                joint.set("type", "fixed")
         mimic = joint.find("mimic")
         if mimic is not None and joint.get("type") == "fixed":
             if variant == "drake":
@@ -182,7 +232,7 @@ def prepare_urdf(spec: RobotSpec, *, convert_meshes: bool = True, variant: str =
                 raise ValueError(f"gripper {side}: finger link {finger!r} not in the URDF")
             inertial = links[finger].find("inertial/origin")
             xyz = tuple(float(v) for v in inertial.get("xyz", "0 0 0").split()) if inertial is not None else (0, 0, 0)
-            box = ET.Element("box", size=" ".join(str(v) for v in FINGER_BOX))
+            box = ET.Element("box", size=" ".join(str(v) for v in gripper.pad))
             links[finger].append(_collision(f"{finger}_pad", xyz, box, FINGER_FRICTION))
 
     out_dir.mkdir(parents=True, exist_ok=True)
