@@ -6,7 +6,7 @@ from controllers.robot_spec import RobotSpec, load_spec_file
 
 from .paths import MODELS_DIR
 
-ROBOTS = {"talos": MODELS_DIR / "talos.yaml"}
+ROBOTS = {"talos": MODELS_DIR / "talos.yaml", "g1": MODELS_DIR / "g1.yaml"}
 DEFAULT_ROBOT = "talos"
 
 
