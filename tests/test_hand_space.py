@@ -7,13 +7,17 @@ import pinocchio as pin
 import pytest
 
 from controllers.hand_space import HandSpace, rotation_from_6d
+from haf_drake.sim.robots import ROBOTS
+
+# Per robot, the left arm bent with the hand ahead (the right arm mirrors the second joint).
+BENT = {"talos": [0.0, 0.3, 0.0, -1.4, 0.0, 0.0, 0.0], "g1": [-0.3, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0]}
 
 
-@pytest.fixture(scope="module")
-def hands():
+@pytest.fixture(scope="module", params=sorted(ROBOTS))
+def hands(request):
     from haf_drake.sim.robots import controller_model, load_robot_spec
 
-    return HandSpace(controller_model(load_robot_spec("talos")))
+    return HandSpace(controller_model(load_robot_spec(request.param)))
 
 
 def _reaches(hands, n=30, seed=0):
@@ -28,7 +32,7 @@ def _reaches(hands, n=30, seed=0):
             cmd[:, i] = hands.robot.q_nominal[hands.robot.joints[hands.robot.joint_index[c.joint]].idx_q]
     s = np.linspace(0.2, 1, n)[:, None]
     for side, sign in (("left", 1.0), ("right", -1.0)):
-        bent = np.array([0.0, 0.3 * sign, 0.0, -1.4, 0.0, 0.0, 0.0])
+        bent = np.array(BENT[spec.name]) * [1, sign, 1, 1, 1, 1, 1]
         arm = hands.arm[side]
         cmd[:, arm] = (1 - s) * cmd[:, arm] + s * bent + rng.normal(0, 0.05, (n, 7))
     return cmd
@@ -42,7 +46,8 @@ def test_layout_keeps_every_channel_and_adds_the_poses(hands):
                                                                               "right_hand_z"]
     groups = hands.group_slices()
     assert list(groups) == list(spec.group_slices())
-    assert groups["manip"] == (9, 43) and groups["move"] == spec.group_slices()["move"]
+    manip = spec.group_slices()["manip"]
+    assert groups["manip"] == (manip[0], manip[1] + 18) and groups["move"] == spec.group_slices()["move"]
     assert [spec.channels[i].name for i in hands.arm["left"]] == [f"left_{k}" for k in range(1, 8)]
 
 
@@ -59,7 +64,7 @@ def test_relabel_then_inverse_kinematics_reaches_the_poses(hands):
     assert np.allclose(hands.joint_part(h), cmd, atol=1e-6)
     # The grasp point of the nominal left arm hangs beside the pelvis, below and to the left.
     p = h[0, hands.pose_at["left"]:hands.pose_at["left"] + 3]
-    assert p[1] > 0.2 and p[2] < 0.1
+    assert p[1] > 0.1 and p[2] < 0.0
     assert np.allclose(hands.to_joint(h), cmd, atol=1e-4)                 # exact joints (float32): nothing to do
     # Joints off by 0.1 rad each (centimetres at the hand): the IK brings the grasp point back.
     off = h.copy()

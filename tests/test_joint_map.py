@@ -1,18 +1,26 @@
-"""Drake and Pinocchio describe the same robot: mass matrix, bias terms and frame poses agree."""
+"""Drake and Pinocchio describe the same robot, for every robot in the registry: mass matrix,
+bias terms and frame poses agree, every commanded joint is actuated, the finger followers are
+coupled, and the command layout is what the spec says."""
+
+import xml.etree.ElementTree as ET
 
 import numpy as np
 import pinocchio as pin
 import pytest
 from pydrake.systems.framework import DiagramBuilder
 
+from controllers.command import CommandLayout
 from haf_drake.sim.plant import add_robot_plant
-from haf_drake.sim.robots import load_robot_spec
+from haf_drake.sim.robots import ROBOTS, load_robot_spec
+
+# Per robot: command dimension, head channels, coupled finger followers (6 per hand on both).
+FACTS = {"talos": {"dim": 25, "head": 2, "couplers": 12}, "g1": {"dim": 24, "head": 0, "couplers": 12}}
 
 
-@pytest.fixture(scope="module")
-def handles():
+@pytest.fixture(scope="module", params=sorted(ROBOTS))
+def handles(request):
     builder = DiagramBuilder()
-    return add_robot_plant(builder, load_robot_spec("talos"))
+    return add_robot_plant(builder, load_robot_spec(request.param))
 
 
 def random_state(robot, rng):
@@ -74,9 +82,33 @@ def test_dynamics_and_frames_agree(handles):
         assert np.allclose(nle_from_drake, nle_pin, atol=1e-8)
         pin.framesForwardKinematics(robot.model, robot.data, q)
         for name in [robot.spec.camera.frame, robot.spec.torso_body, *robot.spec.hands.values(),
-                     *(f.sole_frame for f in robot.spec.feet.values())]:
+                     *(f.sole_frame for f in robot.spec.feet.values()),
+                     *(g.frame for g in robot.spec.grippers.values() if g.frame), *robot.spec.frames]:
             X_WF = plant.GetFrameByName(name).CalcPoseInWorld(context)
             assert np.allclose(X_WF.GetAsMatrix4(), robot.data.oMf[robot.model.getFrameId(name)].homogeneous, atol=1e-9)
+
+
+def test_every_commanded_joint_is_actuated_and_every_follower_coupled(handles):
+    plant, spec = handles.plant, handles.robot.spec
+    actuated = {plant.get_joint_actuator(k).joint().name() for k in plant.GetJointActuatorIndices(handles.instance)}
+    commanded = {c.joint for c in spec.channels if c.joint} | {spec.grippers[c.gripper].joint
+                                                               for c in spec.channels if c.gripper}
+    assert commanded <= actuated, sorted(commanded - actuated)
+    followers = {j.get("name") for j in ET.parse(handles.urdf).getroot().iter("joint") if j.find("mimic") is not None}
+    assert {f for g in spec.grippers.values() for f in g.synergy} <= followers
+    assert plant.num_constraints() == len(followers) == FACTS[spec.name]["couplers"]
+    assert not followers & actuated
+
+
+def test_command_layout_and_frames_follow_the_spec(handles):
+    robot, spec = handles.robot, handles.robot.spec
+    layout = CommandLayout.for_robot(robot)
+    head = spec.group_slices()["head"]
+    assert layout.dim == FACTS[spec.name]["dim"] and head[1] - head[0] == FACTS[spec.name]["head"]
+    for name in spec.frames:
+        assert robot.model.existFrame(name) and handles.plant.HasFrameNamed(name, handles.instance), name
+    # Every joint channel's nominal is the spec's posture, not its range's middle.
+    assert all(c.joint in spec.nominal_posture for c in spec.channels if c.joint)
 
 
 def test_urdf_cache_key_reads_the_whole_source(tmp_path):

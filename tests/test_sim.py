@@ -9,6 +9,7 @@ import pytest
 
 from haf_drake.cli import main
 from haf_drake.sim.closed_loop import run_scenario
+from haf_drake.sim.robots import ROBOTS
 from haf_drake.sim.scenario import Push, Scenario
 from haf_drake.sim.sources import ScriptedCommandSource
 from haf_drake.sim.station import StationConfig, initial_state, make_station, simulate, with_command_source
@@ -113,16 +114,18 @@ def test_cli_sim_writes_json(tmp_path, capsys):
     assert "fell" in capsys.readouterr().out
 
 
-def test_tracking_error_is_measured_against_the_clamped_command():
+@pytest.mark.parametrize("robot_name", sorted(ROBOTS))
+def test_tracking_error_is_measured_against_the_clamped_command(robot_name):
     """An out-of-range arm command is clamped by the controller; the tracking RMS compares the
-    joints with what was tracked (a few tenths of a radian here), not with 1e30."""
+    joints with what was tracked (a few tenths of a radian here), not with 1e30. A robot
+    without head channels has no head error."""
     from types import SimpleNamespace
 
     from controllers.command import CommandLayout
     from haf_drake.sim.metrics import tracking_metrics
     from haf_drake.sim.robots import controller_model, load_robot_spec
 
-    robot = controller_model(load_robot_spec("talos"))
+    robot = controller_model(load_robot_spec(robot_name))
     layout = CommandLayout.for_robot(robot)
     n = 5
     command = np.tile(layout.nominal, (n, 1))
@@ -135,4 +138,6 @@ def test_tracking_error_is_measured_against_the_clamped_command():
     gap = layout.high[layout.index("left_1")] - layout.nominal[layout.index("left_1")]
     n_arm = sum(1 for ch in layout.spec.channels if ch.group == "manip" and ch.joint)
     assert rms["arms"] == pytest.approx(gap / np.sqrt(n_arm), rel=1e-6)
-    assert rms["head"] == pytest.approx(0.0, abs=1e-9) and rms["pelvis_height"] == pytest.approx(0.0)
+    head = layout.spec.group_slices()["head"]
+    assert rms["head"] is None if head[0] == head[1] else rms["head"] == pytest.approx(0.0, abs=1e-9)
+    assert rms["pelvis_height"] == pytest.approx(0.0)

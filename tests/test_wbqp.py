@@ -8,13 +8,19 @@ from controllers.command import CommandLayout
 from controllers.controller import ControllerConfig, WholeBodyController
 from controllers.qp_solvers import installed_solvers
 from controllers.wbqp import QpReferences, WholeBodyQP
-from haf_drake.sim.robots import controller_model, load_robot_spec
+from haf_drake.sim.robots import ROBOTS, controller_model, load_robot_spec
 
 
 @pytest.fixture(scope="module")
 def robot():
     spec = load_robot_spec("talos")
     return controller_model(spec)
+
+
+@pytest.fixture(scope="module", params=sorted(ROBOTS))
+def any_robot(request):
+    """Every robot in the registry, for the properties that need no tuning (the weights are Talos's)."""
+    return controller_model(load_robot_spec(request.param))
 
 
 @pytest.fixture(params=installed_solvers())
@@ -105,7 +111,8 @@ def test_contact_switch_ramps_forces_without_jumps(robot, solver):
     assert np.abs(np.diff(right_fz)).max() < 0.05 * weight  # no jump between ticks
 
 
-def test_failure_keeps_a_safe_finite_output(robot, solver):
+def test_failure_keeps_a_safe_finite_output(any_robot, solver):
+    robot = any_robot
     layout = CommandLayout.for_robot(robot)
     controller = WholeBodyController(robot, layout, ControllerConfig(qp_solver=solver))
     q, v = robot.q_nominal.copy(), np.zeros(robot.nv)
