@@ -123,3 +123,39 @@ def test_urdf_cache_key_reads_the_whole_source(tmp_path):
     assert cache_key(a, spec, True, "drake") != cache_key(b, spec, True, "drake")
     assert cache_key(a, spec, True, "drake") == cache_key(a, spec, True, "drake")
     assert cache_key(a, spec, True, "drake") != cache_key(a, spec, True, "pinocchio")
+
+
+@pytest.mark.parametrize("name", sorted(ROBOTS))
+def test_a_closed_grip_moves_every_finger_with_its_driver(name):
+    """Gravity off, the gripper servos told to close: each driver reaches its closed angle within
+    a second and every follower sits at its multiple of its driver's angle."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from haf_drake.sim.plant import finalize_robot_plant, nominal_state
+
+    spec = load_robot_spec(name)
+    builder = DiagramBuilder()
+    handles = add_robot_plant(builder, spec, finalize=False)
+    plant = handles.plant
+    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
+    finalize_robot_plant(handles)
+    actuated = [plant.get_joint_actuator(k).joint() for k in plant.GetJointActuatorIndices(handles.instance)]
+    closed = {g.joint: g.closed for g in spec.grippers.values()}
+    desired = np.concatenate([[closed.get(j.name(), 0.0) for j in actuated], np.zeros(len(actuated))])
+    for port, value in ((plant.get_actuation_input_port(handles.instance), np.zeros(len(actuated))),
+                        (plant.get_desired_state_input_port(handles.instance), desired)):
+        builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(), port)
+    simulator = Simulator(builder.Build())
+    context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    plant.SetPositionsAndVelocities(context, handles.instance, nominal_state(handles))   # soles on the ground
+    simulator.AdvanceTo(1.0)
+    joints = [plant.get_joint(k) for k in plant.GetJointIndices(handles.instance)]
+    angle = {j.name(): j.get_angle(context) for j in joints if j.num_positions() == 1}
+    for driver, target in closed.items():
+        assert abs(angle[driver] - target) < 0.1, (driver, angle[driver])
+    for joint in ET.parse(handles.urdf).getroot().iter("joint"):
+        mimic = joint.find("mimic")
+        if mimic is not None:
+            expected = float(mimic.get("multiplier", 1)) * angle[mimic.get("joint")] + float(mimic.get("offset", 0))
+            assert abs(angle[joint.get("name")] - expected) < 1e-3, joint.get("name")

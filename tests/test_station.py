@@ -76,6 +76,22 @@ def test_a_task_station_holds_the_scene_and_the_head_camera():
     assert (image.width(), image.height()) == (cam.width, cam.height)
 
 
+def test_a_g1_station_is_built_from_its_spec_and_sees_from_its_head():
+    """G1 through the same station: 24 command channels (no head group), every actuated joint
+    driven, and the camera fixed on its head link sees the scene (nothing is simulated)."""
+    inst = sample_instance(load_task("toy_storage"), 0)
+    station = make_station(StationConfig(robot="g1", objects=inst.scene_objects(), camera=True))
+    d, handles = station.diagram, station.handles
+    assert d.GetInputPort("command").size() == station.layout.dim == 24
+    assert station.layout.spec.group_slices()["head"] == (5, 5)
+    assert d.GetOutputPort("actuation").size() == handles.robot.na == handles.plant.num_actuators(handles.instance)
+    context = driven(station).CreateDefaultContext()
+    station.set_initial_state(context, initial_state(handles, 0))
+    image = d.GetOutputPort("head_image").Eval(d.GetMyContextFromRoot(context))
+    assert (image.width(), image.height()) == (128, 96)
+    assert np.asarray(image.data)[..., :3].std() > 5            # the table in front, not a blank frame
+
+
 def test_a_wrong_port_name_fails_naming_the_valid_ones():
     station = make_station(StationConfig(robot="talos"))
     with pytest.raises(RuntimeError, match=r"no.* input port named comand \(valid port names: command\)"):
