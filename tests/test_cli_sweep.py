@@ -46,7 +46,7 @@ CASES = [
     (["sim", "--scenario", "moonwalk"], ["moonwalk", "stand_push"]),
     (["sim", "--scenario", "{root}/until.yaml"], ["until.yaml", "commands[0]", "until"]),
     (["sim", "--scenario", "{root}/push.yaml"], ["push.yaml", "pushes[0]", "duration"]),
-    (["sim", "--scenario", "{root}/robot.yaml"], ["robot.yaml", "'g1'"]),
+    (["sim", "--scenario", "{root}/robot.yaml"], ["robot.yaml", "'atlas'"]),
     (["sim", "--scenario", "{root}/broken.yaml"], ["broken.yaml", "not valid YAML"]),
     (["sim", "--scenario", "{root}/nan.yaml"], ["nan.yaml", "duration"]),
     (["sim", "--robot", "atlas"], ["--robot", "'atlas'", "talos"]),
@@ -249,7 +249,7 @@ def root(tmp_path_factory):
     scenarios = {
         "until": "name: u\ncommands:\n  - {channel: head.pan, kind: ramp, t: 2.0, until: 1.0, value: 0.3}\n",
         "push": "name: p\npushes:\n  - {t: 1.0, duration: -0.2, force: [800, 0, 0]}\n",
-        "robot": "name: r\nrobot: g1\n",
+        "robot": "name: r\nrobot: atlas\n",
         "broken": "name: [unclosed\n",
         "nan": "name: n\nduration: .nan\n",
     }
