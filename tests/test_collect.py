@@ -186,15 +186,9 @@ def test_git_keeps_the_frames_of_committed_datasets():
         assert not ignored, f"git ignores {path}"
 
 
-# Datasets whose frames were lost (the `data/` ignore) and are being regenerated: each still holds
-# its meta (the recipe) and videos, its rebuilt episodes so far lie in `<name>_regen`, and
-# `haf-drake regenerate datasets/<name> --out datasets/<name>_regen` resumes it.
-AWAITING_REGENERATION: set[str] = set()
-
-
 def test_every_committed_dataset_is_whole():
     """Each dataset under datasets/ validates (meta, frames and video of every episode), and
-    holds no evaluation seed; one awaiting regeneration has its partial rebuild beside it."""
+    holds no evaluation seed."""
     from pathlib import Path
 
     from haf_drake.experiments.collect import EVAL_SEEDS
@@ -205,8 +199,5 @@ def test_every_committed_dataset_is_whole():
     if not folders:
         pytest.skip("no committed datasets")
     for folder in folders:
-        if folder.name in AWAITING_REGENERATION:
-            assert (root / f"{folder.name}_regen" / "meta" / "info.json").is_file(), folder
-            continue
         validate_dataset(folder)
         assert not {int(r["seed"]) for r in episode_rows(folder)} & set(EVAL_SEEDS), folder
