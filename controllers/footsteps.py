@@ -42,9 +42,10 @@ class Footstep:
         return Footstep(side, float(p[0]), float(p[1]), wrap_angle(self.yaw + dyaw))
 
 
-@dataclass(frozen=True)
+@dataclass
 class StepLimits:
-    """Relative placement of the swing foot in the stance foot's frame (left swing; mirrored for right)."""
+    """Relative placement of the swing foot in the stance foot's frame (left swing; mirrored for right).
+    Not frozen, like GaitTiming: a robot's controller file sets it field by field (yaml_load_typed)."""
 
     width: float = 0.17            # nominal distance between the sole centres (m)
     min_width: float = 0.15
@@ -55,7 +56,7 @@ class StepLimits:
     max_turn_in: float = 0.15      # rad, swing toe turning toward the stance foot
 
 
-@dataclass(frozen=True)
+@dataclass
 class GaitTiming:
     single_support: float = 0.6    # s
     double_support: float = 0.15   # s

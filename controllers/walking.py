@@ -50,7 +50,7 @@ class WalkingConfig:
     landing_depth: float = 0.002     # aim this far below the ground so touchdown is certain
     move_threshold: float = 0.02     # |v| (m/s or rad/s) below which a walk command means stop
     adjust_fraction: float = 0.5     # capture-point step adjustment during the first half of a swing
-    adjust_deadband: tuple = (0.10, 0.05)  # m beyond the sole before a step is moved (not in nominal gaits)
+    adjust_deadband: list[float] = field(default_factory=lambda: [0.10, 0.05])  # m (x, y) past the sole, then moved
 
 
 class WalkingPlanner:

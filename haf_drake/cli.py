@@ -52,8 +52,9 @@ def _common(p: argparse.ArgumentParser, *, scenario: bool = False) -> None:
                    help="seed of the start-posture jitter and of random commands; default: 0")
     _outputs(p)
     if scenario:
-        p.add_argument("--scenario", type=t.scenario, default="stand",
-                       help="scenario name (models/scenarios/NAME.yaml) or a YAML path; default: stand")
+        p.add_argument("--scenario", default="stand",
+                       help="scenario name (models/scenarios/NAME.yaml; another robot's: "
+                            "models/scenarios/ROBOT/NAME.yaml) or a YAML path; default: stand")
         p.add_argument("--duration", type=t.positive, help="simulated seconds (default: the scenario's)")
         p.add_argument("--meshcat", action="store_true",
                        help="show the simulation live in Meshcat (localhost), in real time")
@@ -116,13 +117,14 @@ def cmd_sim(args) -> int:
     from tqdm import tqdm
 
     from .sim.closed_loop import run_scenario
+    from .sim.scenario import load_scenario
 
     if args.task:
         return cmd_sim_task(args)
     given = [opt for opt, (attr, default) in TASK_ONLY.items() if getattr(args, attr) != default]
     if given:
         raise ValueError(f"{', '.join(given)}: only with --task (a scenario is driven by its script)")
-    scenario = args.scenario
+    scenario = load_scenario(args.scenario, args.robot)
     if args.seeds:
         runs = []
         for seed in tqdm(args.seeds, desc=f"{scenario.name} seeds"):

@@ -104,24 +104,24 @@ commands:
     - {name: vx, min: -0.15, max: 0.3}            # m/s, heading frame
     - {name: vy, min: -0.1, max: 0.1}
     - {name: yaw_rate, min: -0.4, max: 0.4}       # rad/s
-    - {name: pelvis_height, min: -0.10, max: 0.02}  # m, offset from the nominal pelvis height
+    - {name: pelvis_height, min: -0.10, max: 0.0}   # m, offset from the nominal pelvis height (legs at full reach above it)
     - {name: walk, min: 0.0, max: 1.0}            # skill mode: < 0.5 stand, >= 0.5 walk
   head: []                                        # no neck
   waist:
-    - {name: yaw, joint: waist_yaw_joint}
-    - {name: roll, joint: waist_roll_joint}
-    - {name: pitch, joint: waist_pitch_joint}
+    - {name: yaw, joint: waist_yaw_joint, min: -1.0, max: 1.0}
+    - {name: roll, joint: waist_roll_joint, min: -0.25, max: 0.25}
+    - {name: pitch, joint: waist_pitch_joint, min: -0.25, max: 0.45}
   manip:                                          # Talos's channel names, so experts and scenarios index both
-    - {name: left_1, joint: left_shoulder_pitch_joint}
-    - {name: left_2, joint: left_shoulder_roll_joint}
+    - {name: left_1, joint: left_shoulder_pitch_joint, min: -1.57, max: 0.52}
+    - {name: left_2, joint: left_shoulder_roll_joint, min: 0.0}
     - {name: left_3, joint: left_shoulder_yaw_joint}
     - {name: left_4, joint: left_elbow_joint}
     - {name: left_5, joint: left_wrist_roll_joint}
     - {name: left_6, joint: left_wrist_pitch_joint}
     - {name: left_7, joint: left_wrist_yaw_joint}
     - {name: left_gripper, gripper: left, min: 0.0, max: 1.0}    # opening: 0 closed, 1 open
-    - {name: right_1, joint: right_shoulder_pitch_joint}
-    - {name: right_2, joint: right_shoulder_roll_joint}
+    - {name: right_1, joint: right_shoulder_pitch_joint, min: -1.57, max: 0.52}
+    - {name: right_2, joint: right_shoulder_roll_joint, max: 0.0}
     - {name: right_3, joint: right_shoulder_yaw_joint}
     - {name: right_4, joint: right_elbow_joint}
     - {name: right_5, joint: right_wrist_roll_joint}

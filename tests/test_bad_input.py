@@ -15,6 +15,22 @@ def test_unknown_scenario_lists_the_valid_ones(capsys):
     assert "moonwalk" in err and "stand_push" in err and "upper_body" in err
 
 
+def test_each_robot_has_its_scenarios_and_an_unknown_one_lists_them(capsys):
+    """Talos's scenarios live in models/scenarios/, G1's under models/scenarios/g1/ by the same
+    names; a name picks the robot's own file, written for that robot."""
+    from haf_drake.sim.robots import ROBOTS
+    from haf_drake.sim.scenario import available_scenarios
+
+    for robot in ROBOTS:
+        names = available_scenarios(robot)
+        assert {"stand", "stand_push", "upper_body", "walk_forward", "walk_side", "turn",
+                "random_commands"} <= set(names)
+        assert all(load_scenario(n, robot).robot == robot for n in names)
+    assert main(["sim", "--robot", "g1", "--scenario", "walk_carry"]) == 2
+    err = capsys.readouterr().err
+    assert "walk_carry" in err and "for robot g1" in err and "random_commands" in err
+
+
 def test_unknown_robot_lists_the_valid_ones(capsys):
     assert main(["sim", "--robot", "atlas", "--duration", "0.1"]) == 2
     err = capsys.readouterr().err

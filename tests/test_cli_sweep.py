@@ -331,7 +331,7 @@ def test_valid_commands_parse_as_before(root):
                                                          20, "measured")
     assert parse(["eval"]).seeds == list(range(10)) and parse(["eval", "--latency", "0.2"]).latency == 0.2
     a = parse(["sim", "--scenario", "stand_push", "--seeds", "0-2"])
-    assert (a.scenario.name, a.seeds, a.robot) == ("stand_push", [0, 1, 2], None)
+    assert (a.scenario, a.seeds, a.robot) == ("stand_push", [0, 1, 2], None)
     assert parse(["figure7", "--vla", "flow:r"]).methods == ["base", "dsrl", "noise-bc", "haf-steer"]
     assert parse(["pushes"]).directions == ["front", "back", "left", "right"]
 

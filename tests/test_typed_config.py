@@ -27,6 +27,7 @@ from haf_drake.sim.scenario import (
     available_scenarios,
     load_scenario,
     parse_scenario,
+    scenarios_dir,
 )
 from haf_drake.tasks import scene
 from haf_drake.tasks import specs as tasks
@@ -146,9 +147,9 @@ def test_objects_are_what_the_file_says():
         assert (m.inside, m.grasp, m.chain) == (d.get("inside"), d.get("grasp", {}), d.get("chain")), name
 
 
-@pytest.mark.parametrize("name", available_scenarios())
-def test_scenario_is_what_the_file_says(name):
-    raw, s = _raw(SCENARIOS_DIR / f"{name}.yaml"), load_scenario(name)
+@pytest.mark.parametrize("robot, name", [(r, n) for r in sorted(ROBOTS) for n in available_scenarios(r)])
+def test_scenario_is_what_the_file_says(robot, name):
+    raw, s = _raw(scenarios_dir(robot) / f"{name}.yaml"), load_scenario(name, robot)
     assert (s.name, s.robot, s.duration, s.settle_s) == (raw["name"], raw["robot"], raw["duration"], raw["settle_s"])
     assert s.segments == tuple(Segment(**c) for c in raw.get("commands", []))
     assert s.pushes == tuple(Push(**{**p, "force": tuple(p["force"])}) for p in raw.get("pushes", []))
@@ -181,3 +182,36 @@ def test_scenario_plant_and_controller_settings_reach_the_built_diagram():
         parse_scenario({"name": "x", "controller": {"qp_solver": "qpoases"}}, "x.yaml")
     with pytest.raises(SpecError, match=r"plant.time_step: -0.001 needs to be > 0"):
         parse_scenario({"name": "x", "plant": {"time_step": -0.001}}, "x.yaml")
+
+
+def test_each_robot_runs_its_controller_settings_under_a_scenarios_own():
+    """ControllerConfig's defaults are Talos's; models/controllers/g1.yaml changes G1's gait; a
+    scenario's `controller:` goes on top of its robot's; a station without settings gets its
+    robot's."""
+    from controllers.controller import ControllerConfig
+    from haf_drake.sim.robots import controller_config, controller_overrides
+    from haf_drake.sim.station import StationConfig, make_station
+
+    assert controller_config("talos") == ControllerConfig() and controller_overrides("talos") == {}
+    g1 = controller_config("g1")
+    assert g1.walking.limits.width == _raw(MODELS_DIR / "controllers" / "g1.yaml")["walking"]["limits"]["width"]
+    assert g1.walking.timing.double_support == 0.12 and g1.walking.limits.max_turn_out == 0.35  # the rest: defaults
+    s = parse_scenario({"name": "x", "robot": "g1", "controller": {"qp_solver": "daqp",
+                                                                   "walking": {"timing": {"lift_height": 0.03}}}},
+                       "x.yaml")
+    assert (s.qp_solver, s.controller.walking.limits.width, s.controller.walking.timing.lift_height,
+            s.controller.walking.timing.single_support) == ("daqp", g1.walking.limits.width, 0.03, 0.45)
+    assert load_scenario("stand", "g1").controller == g1
+    station = make_station(StationConfig(robot="g1"))
+    assert station.controller.planner.footsteps.limits == g1.walking.limits
+    with pytest.raises(ValueError, match="unknown robot 'atlas'; valid robots: g1, talos"):
+        controller_config("atlas")
+
+
+def test_a_robots_controller_file_refuses_a_misspelled_key(tmp_path, monkeypatch):
+    from haf_drake.sim import robots
+
+    (tmp_path / "g1.yaml").write_text("walking: {limits: {widht: 0.2}}\n")
+    monkeypatch.setattr(robots, "CONTROLLERS_DIR", tmp_path)
+    with pytest.raises(SpecError, match=r"g1.yaml: walking.limits: unknown field 'widht'; valid fields: width,"):
+        robots.controller_config("g1")

@@ -3,11 +3,13 @@
 import logging
 
 import numpy as np
+import pytest
 
 from controllers.footsteps import Footstep, FootstepPlanner
 from controllers.lipm_mpc import LipmMpc, SupportSample
 from controllers.support import hull_halfplanes, inside, rectangle_halfplanes
 from haf_drake.sim.closed_loop import run_scenario
+from haf_drake.sim.robots import ROBOTS
 from haf_drake.sim.scenario import Scenario, Segment
 
 
@@ -86,16 +88,19 @@ def test_out_of_range_and_nan_move_commands_are_clamped_with_a_warning(caplog):
     assert "vx" in caplog.text and "yaw_rate" in caplog.text
 
 
-def walk_then_stop(vx=0.25, vy=0.0, wz=0.0, walk_s=3.0, duration=7.5):
+def walk_then_stop(vx=0.25, vy=0.0, wz=0.0, walk_s=3.0, duration=7.5, robot="talos"):
     segs = [Segment("move.walk", "step", 0.5, 1.0), Segment("move.walk", "step", 0.5 + walk_s, 0.0)]
     for name, value in (("vx", vx), ("vy", vy), ("yaw_rate", wz)):
         if value:
             segs += [Segment(f"move.{name}", "step", 0.5, value), Segment(f"move.{name}", "step", 0.5 + walk_s, 0.0)]
-    return Scenario(name="walk_then_stop", duration=duration, settle_s=1.0, segments=tuple(segs))
+    return Scenario(name="walk_then_stop", robot=robot, duration=duration, settle_s=1.0, segments=tuple(segs))
 
 
-def test_a_short_walk_then_a_stop_and_standing_still():
-    results, run = run_scenario(walk_then_stop())
+@pytest.mark.parametrize("robot", sorted(ROBOTS))
+def test_a_short_walk_then_a_stop_and_standing_still(robot):
+    """Every robot walks on its spec and the shared gait, stops with its feet side by side and
+    stands still (G1 on Talos's gait: no per-robot controller tuning needed so far)."""
+    results, run = run_scenario(walk_then_stop(robot=robot))
     assert not results.fell
     planner = run.station.controller.planner
     assert results.steps >= 4 and results.distance_m > 0.5

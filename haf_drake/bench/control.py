@@ -24,8 +24,8 @@ def recorded_controller_inputs(robot_name: str, scenario: str = "upper_body", du
     from ..sim.sources import ScriptedCommandSource
     from ..sim.station import StationConfig, initial_state, make_station, simulate, with_command_source
 
-    sc = load_scenario(scenario)
-    station = make_station(StationConfig(robot=robot_name))
+    sc = load_scenario(scenario, robot_name)
+    station = make_station(StationConfig(robot=robot_name, controller=sc.controller))
     diagram = with_command_source(station, ScriptedCommandSource(CommandScript(sc, station.layout), station.layout.dim))
     station.wbc_system.record_inputs = True
     simulate(diagram, station, initial_state(station.handles, 0), duration)
@@ -35,9 +35,13 @@ def recorded_controller_inputs(robot_name: str, scenario: str = "upper_body", du
 def _replay(robot, layout, inputs, solver: str) -> dict:
     """Replay recorded controller inputs in order through a fresh controller (warm starts as in
     simulation); per-tick wall time and its split."""
-    from controllers.controller import ControllerConfig, WholeBodyController
+    from dataclasses import replace
 
-    controller = WholeBodyController(robot, layout, ControllerConfig(qp_solver=solver))
+    from controllers.controller import WholeBodyController
+
+    from ..sim.robots import controller_config
+
+    controller = WholeBodyController(robot, layout, replace(controller_config(robot.spec.name), qp_solver=solver))
     controller.reset(inputs[0][0])
     tick, model, assembly, solve, iters = [], [], [], [], []
     for k, (q, v, cmd) in enumerate(inputs):
@@ -251,7 +255,7 @@ def bench_sim(robot_name: str = "talos", duration: float = 5.0, solvers: list[st
     pd_before = _pd_held_rtf(robot_name, duration, config)
     out = {"robot": robot_name, "sim_duration_s": duration, "time_step_s": config.time_step, "solvers": {}}
     scenarios = (("standing", Scenario(name="stand_bench", robot=robot_name, duration=duration)),
-                 ("walking", replace(load_scenario("walk_forward"), robot=robot_name, duration=duration + 1.0)))
+                 ("walking", replace(load_scenario("walk_forward", robot_name), duration=duration + 1.0)))
     for name in solvers:
         row = out["solvers"][name] = {}
         for key, scenario in scenarios:
@@ -274,7 +278,7 @@ def bench_mpc(robot_name: str = "talos", duration: float = 8.0) -> dict:
     from ..sim.closed_loop import run_scenario
     from ..sim.scenario import load_scenario
 
-    results, run = run_scenario(replace(load_scenario("walk_forward"), robot=robot_name, duration=duration))
+    results, run = run_scenario(replace(load_scenario("walk_forward", robot_name), duration=duration))
     mpc = run.station.controller.planner.mpc
     ms = np.asarray(mpc.solve_ms)
     tick_us = np.array([t[1] for t in run.station.wbc_system.tick_log])

@@ -152,12 +152,6 @@ def _tasks(text: str) -> list[str]:
     return [_task(t) for t in given]
 
 
-def _scenario(name: str):
-    from ..sim.scenario import load_scenario
-
-    return load_scenario(name)
-
-
 def _latency(text: str):
     from ..agents.vla_policy import parse_latency
 
@@ -166,7 +160,6 @@ def _latency(text: str):
 
 task = checked(_task)
 tasks = checked(_tasks)
-scenario = checked(_scenario)
 latency = checked(_latency)
 
 

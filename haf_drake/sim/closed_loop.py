@@ -77,7 +77,7 @@ def build_scenario(scenario: Scenario, *, seed: int = 0, qp_solver: str | None =
     """The closed loop of a scenario: a station with its plant and controller settings (`plant:`,
     `controller:`) and its pushes, driven by its command script; `qp_solver` overrides the
     scenario's."""
-    controller = replace(scenario.controller, qp_solver=qp_solver or scenario.qp_solver)
+    controller = replace(scenario.controller_settings, qp_solver=qp_solver or scenario.qp_solver)
     station = make_station(StationConfig(robot=scenario.robot, plant=scenario.plant, controller=controller,
                                          pushes=tuple(scenario.pushes)), meshcat=meshcat)
     script = CommandScript(scenario, station.layout, seed)
@@ -93,7 +93,7 @@ def run_scenario(scenario: Scenario | str, *, robot: str | None = None, duration
     `qp_solver` (default: the scenario's, itself osqp by default) picks the whole-body QP's solver;
     `robot`, when given, must be the scenario's (its `robot:` field is never overridden)."""
     if isinstance(scenario, str):
-        scenario = load_scenario(scenario)
+        scenario = load_scenario(scenario, robot)
     if robot is not None and robot != scenario.robot:
         raise ValueError(f"scenario {scenario.name!r} is written for robot {scenario.robot!r}, not {robot!r} "
                          "(its robot: field)")

@@ -9,6 +9,7 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parents[2]     # haf_drake/sim/paths.py
 MODELS_DIR = REPO_ROOT / "models"
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
+CONTROLLERS_DIR = MODELS_DIR / "controllers"   # per-robot ControllerConfig overrides
 
 
 def cache_dir() -> Path:

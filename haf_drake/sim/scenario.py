@@ -1,7 +1,8 @@
 """Scenarios: YAML files under models/scenarios/ describing a scripted simulation study.
 
 A scenario names the robot, the duration, a command script (per-channel steps, ramps and
-sinusoids on top of the nominal command) and external pushes on a body.
+sinusoids on top of the nominal command) and external pushes on a body. Talos's live in
+models/scenarios/, another robot's in models/scenarios/<robot>/ under the same names.
 
     name: stand_push
     robot: talos
@@ -34,7 +35,7 @@ from controllers.strict_yaml import read_yaml
 
 from .paths import SCENARIOS_DIR
 from .plant import PlantConfig
-from .robots import ROBOTS
+from .robots import DEFAULT_ROBOT, ROBOTS, controller_config
 from .sources import Push
 from .typed_yaml import load_typed
 
@@ -81,7 +82,7 @@ class Scenario:
     pushes: tuple[Push, ...] = ()
     random: RandomCommands | None = None
     plant: PlantConfig = field(default_factory=PlantConfig)               # `plant:` (time step, contact)
-    controller: ControllerConfig = field(default_factory=ControllerConfig)  # `controller:` (QP solver, weights)
+    controller: ControllerConfig | None = None   # `controller:` over the robot's settings; None: the robot's
     description: str = ""
     source: str = field(default="", compare=False)
 
@@ -90,9 +91,14 @@ class Scenario:
         return self.plant.time_step
 
     @property
+    def controller_settings(self) -> ControllerConfig:
+        """The controller settings it runs with: its own, or else its robot's (`controller_config`)."""
+        return self.controller or controller_config(self.robot)
+
+    @property
     def qp_solver(self) -> str:
         """Which QP solver runs the whole-body QP (`controller: {qp_solver: NAME}`)."""
-        return self.controller.qp_solver
+        return self.controller_settings.qp_solver
 
 
 @dataclass
@@ -219,32 +225,48 @@ def parse_scenario(data: dict, source: str) -> Scenario:
     segments = tuple(_segment(e, f"{source}: commands[{k}]") for k, e in enumerate(f.commands or []))
     pushes = tuple(_push(e, f"{source}: pushes[{k}]") for k, e in enumerate(f.pushes or []))
     random = None if f.random is None else _random(f.random, f"{source}: random")
-    if f.controller.qp_solver not in QP_SOLVERS:
-        raise SpecError(f"{source}: controller.qp_solver: {f.controller.qp_solver!r} is not one of "
-                        f"{', '.join(QP_SOLVERS)}")
     _num(f.plant, "time_step", f"{source}: plant", low=0.0, above=True)
     if f.robot not in ROBOTS:
         raise SpecError(f"{source}: robot: unknown robot {f.robot!r}; valid robots: {', '.join(sorted(ROBOTS))}")
+    # The file's `controller:` section over its robot's settings (models/controllers/<robot>.yaml).
+    controller = controller_config(f.robot, data.get("controller") or {}, f"{source}: controller")
+    if controller.qp_solver not in QP_SOLVERS:
+        raise SpecError(f"{source}: controller.qp_solver: {controller.qp_solver!r} is not one of "
+                        f"{', '.join(QP_SOLVERS)}")
     return Scenario(
         random=random, name=f.name, robot=f.robot,
         duration=_num(f, "duration", source, low=0.0, above=True),
         settle_s=_num(f, "settle_s", source, low=0.0),
-        segments=segments, pushes=pushes, plant=f.plant, controller=f.controller, description=f.description,
+        segments=segments, pushes=pushes, plant=f.plant, controller=controller, description=f.description,
         source=source,
     )
 
 
-def available_scenarios() -> list[str]:
-    return sorted(p.stem for p in SCENARIOS_DIR.glob("*.yaml"))
+def scenarios_dir(robot: str | None = None) -> Path:
+    """Where a robot's scenarios live: models/scenarios/ for the default robot (Talos),
+    models/scenarios/<robot>/ for another (its own commands, pushes scaled to its mass)."""
+    if robot is None or robot == DEFAULT_ROBOT:
+        return SCENARIOS_DIR
+    if robot not in ROBOTS:
+        raise ValueError(f"unknown robot {robot!r}; valid robots: {', '.join(sorted(ROBOTS))}")
+    return SCENARIOS_DIR / robot
 
 
-def load_scenario(name_or_path: str) -> Scenario:
-    """Load by name (models/scenarios/NAME.yaml) or by path; unknown names list the valid ones."""
+def available_scenarios(robot: str | None = None) -> list[str]:
+    """The scenario names written for `robot` (default: the default robot)."""
+    return sorted(p.stem for p in scenarios_dir(robot).glob("*.yaml"))
+
+
+def load_scenario(name_or_path: str, robot: str | None = None) -> Scenario:
+    """Load by name (the robot's scenarios folder, see `scenarios_dir`) or by path; unknown names
+    list the valid ones for that robot."""
     path = Path(name_or_path)
     if path.suffix not in (".yaml", ".yml"):
-        path = SCENARIOS_DIR / f"{name_or_path}.yaml"
+        path = scenarios_dir(robot) / f"{name_or_path}.yaml"
         if not path.exists():
-            raise ValueError(f"unknown scenario {name_or_path!r}; valid scenarios: {', '.join(available_scenarios())}")
+            who = f" for robot {robot}" if robot and robot != DEFAULT_ROBOT else ""
+            raise ValueError(f"unknown scenario {name_or_path!r}{who}; valid scenarios: "
+                             f"{', '.join(available_scenarios(robot))}")
     return parse_scenario(read_yaml(path), str(path))
 
 

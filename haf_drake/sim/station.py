@@ -42,7 +42,7 @@ from controllers.controller import ControllerConfig, WholeBodyController
 from .contact_log import FootContactLogger
 from .objects import PlacedObject, SceneObject, add_object, set_start_pose
 from .plant import PlantConfig, RobotHandles, add_robot_plant, finalize_robot_plant
-from .robots import load_robot_spec
+from .robots import controller_config, load_robot_spec
 from .sources import Push, PushSource
 from .viz import MeshcatSession
 from .wbc_system import WholeBodyControllerSystem
@@ -59,7 +59,8 @@ class StationConfig:
     Args:
         robot: robot spec name (`models/<robot>.yaml`).
         plant: simulation settings of the plant (time step, contact, ground, gripper servos).
-        controller: the whole-body controller's settings (QP solver, weights, rates).
+        controller: the whole-body controller's settings (QP solver, weights, rates); None: the
+            robot's (`robots.controller_config`).
         objects: the scene: objects added to the plant in this order (none: the bare ground).
         camera: add the head camera (and the `head_image` output).
         pushes: constant world-frame forces on bodies for a while (scripted disturbances).
@@ -67,7 +68,7 @@ class StationConfig:
 
     robot: str = "talos"
     plant: PlantConfig = field(default_factory=PlantConfig)
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    controller: ControllerConfig | None = None
     objects: tuple[SceneObject, ...] = ()
     camera: bool = False
     pushes: tuple[Push, ...] = ()
@@ -128,7 +129,7 @@ def make_station(config: StationConfig, *, meshcat: MeshcatSession | None = None
     objects = {o.name: add_object(plant, o.name, o.model, o.X_WO) for o in config.objects}
     finalize_robot_plant(handles)
     layout = CommandLayout.for_robot(handles.robot)
-    controller = WholeBodyController(handles.robot, layout, config.controller)
+    controller = WholeBodyController(handles.robot, layout, config.controller or controller_config(config.robot))
     wbc = builder.AddSystem(WholeBodyControllerSystem(controller, handles.state_map, controller.config.dt))
     wbc.set_name("whole_body_controller")
     robot_state = plant.get_state_output_port(handles.instance)

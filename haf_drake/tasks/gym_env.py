@@ -19,6 +19,8 @@ and calls `reset_handler` with three arguments.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -27,11 +29,10 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from controllers.command import CommandLayout
-from controllers.controller import ControllerConfig
 
 from ..sim.camera import rgb_array
 from ..sim.plant import PlantConfig
-from ..sim.robots import controller_model, load_robot_spec
+from ..sim.robots import controller_config, controller_model, load_robot_spec
 from ..sim.sources import COMMAND_PERIOD
 from ..sim.station import StationConfig, initial_state, make_station
 from .observation import proprio_names, proprioception
@@ -91,8 +92,8 @@ class HafDrakeEnv(gym.Env):
         if seed is None:
             seed = int(self.np_random.integers(2**31))
         inst = sample_instance(self.task, seed, self.ood)
-        station = make_station(StationConfig(robot=self.robot, plant=PlantConfig(),
-                                             controller=ControllerConfig(qp_solver=self.qp_solver),
+        controller = replace(controller_config(self.robot), qp_solver=self.qp_solver)
+        station = make_station(StationConfig(robot=self.robot, plant=PlantConfig(), controller=controller,
                                              objects=inst.scene_objects(), camera=True))
         builder = DiagramBuilder()
         builder.AddSystem(station.diagram)

@@ -13,7 +13,7 @@ the episode when all three are reached (after a short settle) or when the robot 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -21,9 +21,9 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, Leaf
 from pydrake.systems.sensors import ImageRgba8U
 
 from controllers.command import CommandLayout
-from controllers.controller import ControllerConfig
 
 from ..sim.plant import PlantConfig
+from ..sim.robots import controller_config
 from ..sim.sources import COMMAND_PERIOD
 from ..sim.station import Station, StationConfig, fall_monitor, initial_state, make_station, simulate
 from ..sim.viz import MeshcatSession
@@ -291,7 +291,8 @@ def run_task_episode(task: str, seed: int, policy: TaskPolicy, *, ood: bool = Fa
     spec = load_task(task)
     inst = sample_instance(spec, seed, ood)
     session = MeshcatSession(live=meshcat, record=record_html) if (meshcat or record_html) else None
-    config = StationConfig(robot=robot, plant=PlantConfig(), controller=ControllerConfig(qp_solver=qp_solver),
+    controller = replace(controller_config(robot), qp_solver=qp_solver)
+    config = StationConfig(robot=robot, plant=PlantConfig(), controller=controller,
                            objects=inst.scene_objects(), camera=record or policy.uses_camera)
     station = make_station(config, meshcat=session)
     reader = SceneReader(station)
