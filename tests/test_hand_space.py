@@ -11,6 +11,8 @@ from haf_drake.sim.robots import ROBOTS
 
 # Per robot, the left arm bent with the hand ahead (the right arm mirrors the second joint).
 BENT = {"talos": [0.0, 0.3, 0.0, -1.4, 0.0, 0.0, 0.0], "g1": [-0.3, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0]}
+# Per robot, how far to the left of the pelvis the nominal left grasp point hangs at least (m).
+HANGING_Y = {"talos": 0.2, "g1": 0.1}
 
 
 @pytest.fixture(scope="module", params=sorted(ROBOTS))
@@ -64,7 +66,7 @@ def test_relabel_then_inverse_kinematics_reaches_the_poses(hands):
     assert np.allclose(hands.joint_part(h), cmd, atol=1e-6)
     # The grasp point of the nominal left arm hangs beside the pelvis, below and to the left.
     p = h[0, hands.pose_at["left"]:hands.pose_at["left"] + 3]
-    assert p[1] > 0.1 and p[2] < 0.0
+    assert p[1] > HANGING_Y[hands.robot.spec.name] and p[2] < 0.0
     assert np.allclose(hands.to_joint(h), cmd, atol=1e-4)                 # exact joints (float32): nothing to do
     # Joints off by 0.1 rad each (centimetres at the hand): the IK brings the grasp point back.
     off = h.copy()
