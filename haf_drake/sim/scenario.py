@@ -35,7 +35,7 @@ from controllers.strict_yaml import read_yaml
 
 from .paths import SCENARIOS_DIR
 from .plant import PlantConfig
-from .robots import DEFAULT_ROBOT, ROBOTS, controller_config
+from .robots import DEFAULT_ROBOT, ROBOTS, check_robot, controller_config
 from .sources import Push
 from .typed_yaml import load_typed
 
@@ -247,9 +247,7 @@ def scenarios_dir(robot: str | None = None) -> Path:
     models/scenarios/<robot>/ for another (its own commands, pushes scaled to its mass)."""
     if robot is None or robot == DEFAULT_ROBOT:
         return SCENARIOS_DIR
-    if robot not in ROBOTS:
-        raise ValueError(f"unknown robot {robot!r}; valid robots: {', '.join(sorted(ROBOTS))}")
-    return SCENARIOS_DIR / robot
+    return SCENARIOS_DIR / check_robot(robot)
 
 
 def available_scenarios(robot: str | None = None) -> list[str]:
