@@ -12,6 +12,7 @@ from pathlib import Path
 from controllers.qp_solvers import QP_SOLVERS
 
 from .experiments import argtypes as t
+from .experiments.ablations import ABLATIONS
 from .experiments.executor import add_executor_args
 from .experiments.report import print_rows, print_table, write_json
 from .sim.robots import DEFAULT_ROBOT, ROBOTS
@@ -460,14 +461,16 @@ def cmd_probe(args) -> int:
     val_episodes = trained["val_episodes"] if args.val_episodes is None else args.val_episodes
     spec = load_robot_spec(c.meta["robot"])
     features = ckpt.state_features(c.meta)
+    if args.ablate == "oracle-swap" and ORACLE_KEY not in features:
+        raise ValueError(f"--ablate oracle-swap: {args.checkpoint} is not an oracle-perception model")
     ds, hands = _training_data(args.data, spec, c.model.horizon, args.cache_gb, ORACLE_KEY in features,
                                ckpt.arm_space(c.meta))
     _, val = split_dataset(ds, trained["val_fraction"], seed, val_episodes)
     episodes = held_out_episodes(val)
     probe = OpenLoopProbe(ds, episodes, spec, controller_model(spec), execute=args.execute, seed=seed,
-                          hand_space=hands, samples=args.samples)
+                          hand_space=hands, samples=args.samples, ablation=args.ablate)
     summary = {"checkpoint": str(c.path), "step": c.meta.get("step"), "arm_space": ckpt.arm_space(c.meta),
-               "samples": args.samples,
+               "samples": args.samples, "ablation": args.ablate,
                "oracle_perception": ORACLE_KEY in features,
                "held_out": [{"root": ds.episodes[e]["root"], "episode_index": ds.episodes[e]["episode_index"]}
                             for e in episodes], **probe(c.model, c.normalizer)}
@@ -503,7 +506,7 @@ def cmd_train(args) -> int:
     layout = ActionLayout(hands.group_slices() if hands else spec.group_slices())
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
                       warmup_steps=min(100, max(1, args.steps // 10)), val_episodes=args.val_episodes,
-                      augment=not args.no_augment, grasp_focus=args.grasp_focus,
+                      augment=not args.no_augment, grasp_focus=args.grasp_focus, image_dropout=args.image_dropout,
                       val_every=max(1, min(200, args.steps // 5)), checkpoint_every=max(1, min(500, args.steps // 2)))
     # Validation holds out whole episodes; the statistics come from the training episodes only.
     train_ds, val_ds = split_dataset(ds, cfg.val_fraction, cfg.seed, cfg.val_episodes)
@@ -672,6 +675,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "reach, close and release, about 1/6 of the frames) W times as often; default: 1")
     p.add_argument("--no-augment", action="store_true",
                    help="train without image augmentation (random shift, brightness, contrast)")
+    p.add_argument("--image-dropout", type=t.probability, default=0.0, metavar="P",
+                   help="replace each training image by a grey one with probability P, so that an --oracle "
+                        "model must read its oracle numbers (one trained from a vision base ignores them); "
+                        "default: 0")
     p.add_argument("--config", default="tiny", choices=["tiny", "small", "base", "default"],
                    help="model preset (base: flow and HAF only); default: tiny")
     p.add_argument("--image-size", type=t.count, metavar="PX",
@@ -706,6 +713,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=t.seed, help="the split's seed; default: the run's")
     p.add_argument("--execute", type=t.count, default=40, help="commands executed per chunk; default: 40")
     _samples_arg(p)
+    p.add_argument("--ablate", choices=ABLATIONS, default="none",
+                   help="what the model reads: give each decision point another point's head image "
+                        "(image-swap), a grey image (image-grey) or another point's oracle numbers "
+                        "(oracle-swap, oracle models); default: none")
     p.add_argument("--cache-gb", type=t.non_negative, help="bound of the decoded-video cache; default: the whole data")
     _outputs(p, "write the metrics to PATH")
     p.set_defaults(func=cmd_probe)

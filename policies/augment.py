@@ -1,4 +1,5 @@
-"""Image augmentation for training: random shift, brightness and contrast (uint8 in, uint8 out).
+"""Image augmentation for training: random shift, brightness and contrast (uint8 in, uint8 out),
+and image dropout (a grey image in place of some samples' views).
 
 The shift pads each image by replicating its border and crops it back at a random offset (as
 DrQ and LeRobot's ACT/diffusion recipes do); brightness adds and contrast scales around the
@@ -43,3 +44,10 @@ def augment_images(images: torch.Tensor, cfg: AugmentConfig, generator: torch.Ge
     if cfg.brightness > 0:
         x = x + (2 * torch.rand(B, 1, 1, 1, generator=generator) - 1) * cfg.brightness * 255.0
     return x.clamp(0, 255).round().to(torch.uint8).permute(0, 2, 3, 1).contiguous()
+
+
+def drop_images(images: torch.Tensor, rate: float, generator: torch.Generator) -> torch.Tensor:
+    """A copy of a uint8 batch (B, H, W, 3) with each image, with probability `rate`, uniform grey
+    (128). Trained so, an oracle-perception model must take the target from its oracle numbers."""
+    keep = torch.rand(images.shape[0], generator=generator) >= rate
+    return torch.where(keep[:, None, None, None], images, torch.full_like(images, 128))

@@ -25,7 +25,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Sampler, Subset
 
 from . import checkpoint as ckpt
-from .augment import AugmentConfig, augment_images
+from .augment import AugmentConfig, augment_images, drop_images
 from .normalize import Normalizer, compute_stats
 
 
@@ -42,6 +42,7 @@ class TrainConfig:
     val_fraction: float = 0.1         # of the episodes (whole episodes held out), or of the items
     val_episodes: int | None = None   # held-out episodes (overrides val_fraction when the data has episodes)
     augment: bool = True              # random shift, brightness and contrast on training images
+    image_dropout: float = 0.0        # fraction of training images replaced by grey (oracle variants)
     grasp_focus: float = 1.0          # recorded: the weight of grasp decisions in the passed item_weights
     val_every: int = 200
     val_batches: int = 4
@@ -282,6 +283,9 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
         if augment is not None and torch.is_tensor(batch.get("image")):
             g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step + 7)   # per step: resumable
             batch["image"] = augment_images(batch["image"], augment, g)
+        if cfg.image_dropout > 0 and torch.is_tensor(batch.get("image")):
+            g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step + 11)
+            batch["image"] = drop_images(batch["image"], cfg.image_dropout, g)
         batch = normalizer.normalize_batch(batch)
         loss, info = model.compute_loss(batch)
         opt.zero_grad(set_to_none=True)

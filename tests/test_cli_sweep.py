@@ -107,6 +107,7 @@ CASES = [
     ([*TRAIN, "--horizon", "0"], ["--horizon", "'0'"]),
     ([*TRAIN, "--threads", "0"], ["--threads", "'0'"]),
     ([*TRAIN, "--image-size", "-64"], ["--image-size", "'-64'"]),
+    ([*TRAIN, "--image-dropout", "1.5"], ["--image-dropout", "'1.5'", "<= 1"]),
     ([*TRAIN, "--val-episodes", "-1"], ["--val-episodes", "'-1'"]),
     ([*TRAIN, "--patience", "0"], ["--patience", "'0'"]),
     ([*TRAIN, "--cache-gb", "-1"], ["--cache-gb", "'-1'"]),
@@ -127,6 +128,9 @@ CASES = [
     (["probe", "{root}/nowhere", "--data", "{root}/dataset"], ["nowhere", "no such folder"]),
     (["probe", "{root}/ck_text", "--data", "{root}/dataset"], ["ck_text/config.json"]),
     (["probe", "{root}/ck_text", "--data", "{root}/dataset", "--execute", "0"], ["--execute", "'0'"]),
+    (["probe", "{root}/ck_text", "--data", "{root}/dataset", "--ablate", "blur"], ["--ablate", "image-swap"]),
+    (["probe", "{root}/ck_vision", "--data", "{root}/dataset", "--ablate", "oracle-swap"],
+     ["oracle-swap", "ck_vision", "not an oracle-perception model"]),
     (["export", "{root}/nowhere", "{root}/half"], ["nowhere", "no such folder"]),
     (["export", "{root}/ck_text", "{root}/half"], ["ck_text/config.json"]),
     (["export", "{root}/ck_text", "{root}/dataset"], ["dataset", "not a checkpoint"]),
@@ -223,6 +227,21 @@ CASES = [
 ]
 
 
+def _vision_checkpoint(path):
+    """A valid tiny flow checkpoint without oracle numbers."""
+    from haf_drake.sim.robots import load_robot_spec
+    from policies import checkpoint as ckpt
+    from policies.factory import build_policy
+    from policies.layout import ActionLayout
+    from policies.normalize import compute_stats
+    from policies.synthetic import SyntheticChunkDataset
+
+    layout = ActionLayout(load_robot_spec("talos").group_slices())
+    model = build_policy("flow", layout, 38, "tiny", horizon=16, language="learned")
+    stats = compute_stats(SyntheticChunkDataset(layout, 38, horizon=16, size=4))
+    ckpt.save_checkpoint(path, model, stats, "talos", step=1)
+
+
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
     """Artifacts of every kind, good and broken."""
@@ -241,6 +260,7 @@ def root(tmp_path_factory):
         (root / name / "meta").mkdir(parents=True)
         (root / name / "meta" / "info.json").write_bytes(text)
     (root / "a_run" / "checkpoints").mkdir(parents=True)
+    _vision_checkpoint(root / "ck_vision")
     (root / "steer_run").mkdir()
     (root / "steer_run" / "steer.json").write_text("{}")
     write_json(root / "sim.json", {"scenario": "stand", "fell": False}, kind="sim")

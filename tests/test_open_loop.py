@@ -129,3 +129,46 @@ def test_weighted_batches_follow_the_weights_and_replay_on_resume():
     assert resumed == list(StepBatchSampler(100, 8, 0, 0, 210, w))[200:]
     with pytest.raises(ValueError, match="positive"):
         StepBatchSampler(100, 8, 0, 0, 1, np.zeros(100))
+
+
+class Spy(ChunkOracle):
+    """A state-keyed chunk oracle that records what it was shown."""
+
+    def sample_actions(self, obs, generator=None):
+        self.seen = {k: np.array(obs[k]) for k in ("image", "state")}
+        return super().sample_actions(obs, generator)
+
+
+def test_ablations_reach_the_model_and_leave_the_rest_of_the_observation(demos, talos):
+    spec, robot = talos
+    normalizer = demos.compute_normalizer()
+    seen = {}
+    for how in ("none", "image-swap", "image-grey"):
+        spy = Spy(demos, normalizer, 0.0)
+        out = OpenLoopProbe(demos, [0, 1, 2], spec, robot, ablation=how)(spy, normalizer)
+        seen[how] = spy.seen                          # the last call: the grasp decision of episode 0
+        # The spy reads only the state, so its chunks and errors are unchanged.
+        assert out["hand_position_error_m"] == pytest.approx(0.0, abs=1e-4), how
+    full = OpenLoopProbe(demos, [0, 1, 2], spec, robot)
+    assert len(full.points) == 9                                         # frames 0, 40, 80 of three episodes
+    spy = Spy(demos, normalizer, 0.0)
+    OpenLoopProbe(demos, [0, 1, 2], spec, robot, ablation="image-swap")._predict(spy, normalizer, full.points)
+    levels = spy.seen["image"].reshape(9, -1).mean(axis=1)
+    np.testing.assert_allclose(levels, np.roll([0] * 3 + [40] * 3 + [80] * 3, 4), atol=2)  # H.264 loses a level
+    assert np.all(seen["image-grey"]["image"] == 128)
+    np.testing.assert_array_equal(seen["image-grey"]["state"], seen["none"]["state"])
+
+
+def test_ablate_swaps_only_the_oracle_numbers_and_names_the_valid_ablations():
+    from haf_drake.experiments.ablations import ORACLE_DIMS, ablate
+    from haf_drake.tasks.oracle import ORACLE_NAMES
+
+    assert ORACLE_DIMS == len(ORACLE_NAMES)
+    state = np.arange(4 * 10, dtype=np.float32).reshape(4, 10)
+    image = np.zeros((4, 2, 2, 3), np.uint8)
+    out = ablate({"state": state, "image": image, "instruction": ["a"] * 4}, "oracle-swap")
+    np.testing.assert_array_equal(out["state"][:, :4], state[:, :4])
+    np.testing.assert_array_equal(out["state"][:, 4:], state[[2, 3, 0, 1], 4:])
+    assert out["image"] is image and out["instruction"] == ["a"] * 4
+    with pytest.raises(ValueError, match="image-swap"):
+        ablate({"state": state, "image": image}, "image-blur")

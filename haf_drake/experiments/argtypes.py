@@ -45,8 +45,8 @@ def integer(low: int, high: int | None = None) -> Callable[[str], int]:
     return parse
 
 
-def real(low: float | None = None, *, above: bool = False) -> Callable[[str], float]:
-    """A finite float, >= low (> low with `above`; unbounded when low is None)."""
+def real(low: float | None = None, high: float | None = None, *, above: bool = False) -> Callable[[str], float]:
+    """A finite float, >= low (> low with `above`) and <= high (unbounded where None)."""
     def parse(text: str) -> float:
         try:
             value = float(text)
@@ -56,6 +56,8 @@ def real(low: float | None = None, *, above: bool = False) -> Callable[[str], fl
             _refuse(text, "needs a finite number")
         if low is not None and (value <= low if above else value < low):
             _refuse(text, f"needs a number {'>' if above else '>='} {low:g}")
+        if high is not None and value > high:
+            _refuse(text, f"needs a number <= {high:g}")
         return value
     return parse
 
@@ -65,6 +67,7 @@ natural = integer(0)                  # held-out episodes, refinement iterations
 seed = integer(0, SEED_MAX)
 positive = real(0.0, above=True)      # durations, forces, resolutions, learning rates, sizes
 non_negative = real(0.0)              # noise scales, latencies
+probability = real(0.0, 1.0)          # dropout rates
 
 
 def seed_list(text: str) -> list[int]:

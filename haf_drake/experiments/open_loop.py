@@ -8,6 +8,7 @@ through the robot's forward kinematics with the waist as demonstrated, and the c
 error at each episode's first grasp. `score_m` (hand error, plus one second of base velocity
 error, plus the grasp error where there is a grasp; all in metres) is what training keeps its
 best weights by and stops on.
+With an ablation (`.ablations`) the probe measures what the model reads.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import torch
 from controllers.model import RobotModel
 from controllers.robot_spec import RobotSpec
 from policies.runtime import sample_mean
+
+from .ablations import ablate, check_ablation
 
 
 def gripper_switches(actions: np.ndarray, spec: RobotSpec) -> list[tuple[int, int, bool]]:
@@ -60,14 +63,17 @@ class OpenLoopProbe:
         max_points: at most this many decision points (spread over the episodes).
         seed: seed of the sampling noise, the same at every call.
         samples: flow samples averaged into each chunk (`policies.runtime.sample_mean`).
+        ablation: one of `ABLATIONS` ("none": the recorded observation).
         hand_space: the `controllers.hand_space.HandSpace` of a hand-space model (its chunks are
             brought to joint commands as the closed loop does, by inverse kinematics).
     """
 
     def __init__(self, dataset, episodes: list[int], spec: RobotSpec, robot: RobotModel, *, execute: int = 40,
-                 max_points: int = 48, seed: int = 0, hand_space=None, samples: int = 1):
+                 max_points: int = 48, seed: int = 0, hand_space=None, samples: int = 1,
+                 ablation: str = "none"):
         self.dataset, self.spec, self.robot, self.execute, self.seed = dataset, spec, robot, execute, seed
         self.samples = samples
+        self.ablation = check_ablation(ablation)
         self.hand_space = hand_space
         points = [(ep, t) for ep in episodes for t in range(0, len(dataset.episode_arrays(ep)["action"]), execute)]
         keep = np.linspace(0, len(points) - 1, min(max_points, len(points))).round().astype(int) if points else []
@@ -152,7 +158,8 @@ class OpenLoopProbe:
         obs = {"image": np.stack([it["image"] for it in items]),
                "state": normalizer.normalize("state", np.stack([it["state"] for it in items])),
                "instruction": [it["instruction"] for it in items]}
-        out = sample_mean(model, obs, self.samples, torch.Generator().manual_seed(self.seed))
+        out = sample_mean(model, ablate(obs, self.ablation) if self.ablation != "none" else obs,
+                          self.samples, torch.Generator().manual_seed(self.seed))
         model.train(was_training)
         pred = normalizer.unnormalize("actions", out).cpu().numpy()[:, :self.execute]
         true = np.stack([it["actions"] for it in items])[:, :self.execute]
