@@ -449,6 +449,7 @@ def cmd_probe(args) -> int:
     from dataclasses import asdict
 
     from policies import checkpoint as ckpt
+    from policies.lerobot import read_json
     from policies.train import TrainConfig, held_out_episodes, split_dataset
 
     from .experiments.open_loop import OpenLoopProbe
@@ -469,13 +470,25 @@ def cmd_probe(args) -> int:
     episodes = held_out_episodes(val)
     probe = OpenLoopProbe(ds, episodes, spec, controller_model(spec), execute=args.execute, seed=seed,
                           hand_space=hands, samples=args.samples, ablation=args.ablate)
+    rows = ds.episodes
     summary = {"checkpoint": str(c.path), "step": c.meta.get("step"), "arm_space": ckpt.arm_space(c.meta),
                "samples": args.samples, "ablation": args.ablate,
                "oracle_perception": ORACLE_KEY in features,
-               "held_out": [{"root": ds.episodes[e]["root"], "episode_index": ds.episodes[e]["episode_index"]}
-                            for e in episodes], **probe(c.model, c.normalizer)}
+               "held_out": [{"root": rows[e]["root"], "episode_index": rows[e]["episode_index"]} for e in episodes],
+               **probe(c.model, c.normalizer)}
     print_table({k: v for k, v in summary.items() if k != "held_out"} | {"held_out": len(episodes)},
                 title=f"open loop on held-out episodes: {args.checkpoint}")
+    by_task: dict[str, list[int]] = {}
+    for e in episodes:
+        by_task.setdefault(read_json(Path(rows[e]["root"]) / "meta" / "info.json")["haf_task"], []).append(e)
+    if len(by_task) > 1:                         # the tasks apart: one may hold what the mean hides
+        summary["by_task"] = {task: OpenLoopProbe(ds, eps, spec, controller_model(spec), execute=args.execute,
+                                                  seed=seed, hand_space=hands, samples=args.samples,
+                                                  ablation=args.ablate)(c.model, c.normalizer)
+                              for task, eps in sorted(by_task.items())}
+        print_rows([{"task": task, **m} for task, m in summary["by_task"].items()],
+                   ["task", "grasp_hand_error_m", "hand_position_error_m", "base_velocity_rms", "score_m"],
+                   title="by task")
     _write(args, summary)
     return 0
 
@@ -485,7 +498,7 @@ def cmd_train(args) -> int:
     import torch
 
     from policies import checkpoint as ckpt
-    from policies.factory import build_policy, haf_from_flow, with_extra_state
+    from policies.factory import build_policy, haf_from_flow, with_extra_state, with_image_size
     from policies.layout import ActionLayout
     from policies.train import TrainConfig, held_out_episodes, split_dataset, train
 
@@ -522,6 +535,8 @@ def cmd_train(args) -> int:
         base = base_ckpt.model
         if added:                     # a vision base fine-tuned with --oracle: its oracle numbers become new tokens
             base = with_extra_state(base, sum(added.values()), seed=args.seed)
+        if args.image_size is not None and args.image_size != base.config.image_size:
+            base = with_image_size(base, args.image_size)   # fine-tuned at another resolution
         model = haf_from_flow(base, args.policy) if args.policy.startswith("haf") else base
         if not args.renormalize:      # fine-tuning keeps the units the base model was trained in
             normalizer = base_ckpt.normalizer.extended("state", normalizer) if added else base_ckpt.normalizer
@@ -683,7 +698,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="model preset (base: flow and HAF only); default: tiny")
     p.add_argument("--image-size", type=t.count, metavar="PX",
                    help="square model input the head image is resized to (a multiple of 2**downsamples); "
-                        "default: the preset's")
+                        "with a single-stage --init, the base is fine-tuned at this size (its image position "
+                        "embeddings resampled); default: the preset's, or the base's")
     p.add_argument("--steps", type=t.count, default=1000, help="optimizer steps; default: 1000")
     p.add_argument("--batch-size", type=t.count, default=32, help="default: 32")
     p.add_argument("--lr", type=t.positive, default=3e-4, help="peak learning rate; default: 3e-4")

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .configs import ACTConfig, FlowVLAConfig
@@ -79,4 +80,24 @@ def with_extra_state(flow_model: nn.Module, extra_dims: int, seed: int = 0) -> n
     backbone.state.dim_embed = nn.Parameter(torch.cat([old.detach(), new.to(old)]))
     backbone.state_dim += extra_dims
     flow_model.state_dim += extra_dims
+    return flow_model
+
+
+def with_image_size(flow_model: nn.Module, image_size: int) -> nn.Module:
+    """The same single-stage flow VLA at another input resolution: the conv weights kept, the
+    image tokens' position embeddings resampled bicubically to the new token grid (as a ViT is
+    fine-tuned at a higher resolution than it was trained at). Every other weight is kept."""
+    if getattr(flow_model, "kind", None) != "flow":
+        raise ValueError(f"a new image size needs a single-stage flow model, got "
+                         f"{getattr(flow_model, 'kind', None)!r}")
+    enc, cfg = flow_model.backbone.image, flow_model.config
+    step = 2 ** cfg.image_downsamples
+    if image_size < step or image_size % step:
+        raise ValueError(f"image size {image_size} must be a multiple of {step} (2**image_downsamples)")
+    old_side, side = cfg.image_size // step, image_size // step
+    grid = enc.pos.detach().T.reshape(1, -1, old_side, old_side)
+    pos = F.interpolate(grid, size=(side, side), mode="bicubic", align_corners=False)
+    enc.pos = nn.Parameter(pos.reshape(-1, side * side).T.contiguous())
+    enc.image_size, enc.num_tokens = image_size, side * side
+    flow_model.config = cfg.replace(image_size=image_size)
     return flow_model

@@ -167,6 +167,32 @@ def test_extra_state_tokens_keep_the_trained_weights_and_are_read(layout):
         with_extra_state(wide, 0)
 
 
+def test_a_new_image_size_resamples_the_position_grid_keeps_the_rest_and_round_trips(layout, tmp_path):
+    from policies import checkpoint as ckpt
+    from policies.factory import with_image_size
+    from policies.normalize import compute_stats
+    from policies.synthetic import SyntheticChunkDataset
+
+    m = tiny_flow(layout)
+    trained = {k: v.clone() for k, v in m.state_dict().items()}
+    old_pos = m.backbone.image.pos.detach().clone()              # (4 x 4 tokens, width) at 32 px
+    big = with_image_size(m, 64)
+    assert big.config.image_size == 64 and big.backbone.image.num_tokens == 64
+    for k, v in big.state_dict().items():
+        if not k.endswith("image.pos"):
+            assert torch.equal(v, trained[k]), k
+    pos = big.backbone.image.pos.detach().T.reshape(-1, 8, 8)
+    assert torch.allclose(pos.mean(dim=(1, 2)), old_pos.mean(0), atol=0.01)   # a smooth resampling
+    a = big.sample_actions(make_obs(image_size=64), generator=torch.Generator().manual_seed(0))
+    assert a.shape == (3, 16, 25) and torch.isfinite(a).all()
+    stats = compute_stats(SyntheticChunkDataset(layout, STATE_DIM, horizon=16, size=4))
+    ckpt.save_checkpoint(tmp_path / "ck", big, stats, "talos", step=1)
+    back = ckpt.load(tmp_path / "ck").model
+    assert back.config.image_size == 64 and torch.equal(back.backbone.image.pos, big.backbone.image.pos)
+    with pytest.raises(ValueError, match="multiple of 8"):
+        with_image_size(big, 60)
+
+
 def test_a_normalizer_extended_keeps_its_units_and_takes_the_new_dims():
     import numpy as np
 
