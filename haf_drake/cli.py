@@ -237,7 +237,8 @@ def cmd_collect(args) -> int:
     from .experiments.executor import resolve_backend
 
     summary = collect(args.task, args.episodes, args.out, robot=args.robot, noise=args.noise,
-                      keep_failed=args.keep_failed, workers=args.workers, backend=resolve_backend(args),
+                      stance_noise=args.stance_noise, keep_failed=args.keep_failed, workers=args.workers,
+                      backend=resolve_backend(args),
                       ray_address=args.ray_address, first_seed=args.first_seed, duration=args.duration,
                       qp_solver=args.qp_solver, allow_eval_seeds=args.allow_eval_seeds,
                       takeover=args.takeover, switch_window=args.switch_window, samples=args.samples)
@@ -624,6 +625,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="dataset folder (created, or resumed if it holds this task)")
     p.add_argument("--noise", type=t.non_negative, default=0.0,
                    help="DART noise scale (rad, m/s) on the executed command")
+    p.add_argument("--stance-noise", type=t.non_negative, default=0.0, metavar="M",
+                   help="the expert stops up to M metres off each stance (along and across its heading) and "
+                        "reaches from there, so the grasp varies with where the item is seen; default: 0")
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes that did not reach all milestones")
     p.add_argument("--first-seed", type=t.seed, default=0,
                    help="first seed to try (the evaluation seeds 100-199 are skipped); default: 0")

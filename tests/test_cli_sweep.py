@@ -83,6 +83,8 @@ CASES = [
     (["collect", "--task", "dishes", "--episodes", "2", "--out", "{root}/x"], ["dishes"]),
     (["collect", "--task", "toy_storage", "--out", "{root}/x"], ["--episodes"]),
     (COLLECT + ["--samples", "2"], ["samples", "--takeover"]),
+    ([*COLLECT, "--stance-noise", "-0.1"], ["--stance-noise", "'-0.1'"]),
+    ([*COLLECT, "--stance-noise", "0.04", "--takeover", "flow:{root}/ck_vision"], ["stance noise", "takeover"]),
     # --- regenerate
     (["regenerate", "{root}/nowhere", "--out", "{root}/x"], ["nowhere", "not a dataset folder"]),
     (["regenerate", "{root}/dataset"], ["--out"]),

@@ -5,6 +5,7 @@ Fast set: each task up to its first milestone (about 15 s simulated). Slow set: 
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from haf_drake.agents.experts import ScriptedExpert
@@ -56,3 +57,24 @@ def test_dart_noise_labels_clean_commands():
         assert abs(expert.perturb[layout.index(name)]) > 1e-4, name
     grippers = [i for i, ch in enumerate(layout.spec.channels) if ch.gripper]
     assert abs(expert.perturb[grippers]).max() == 0.0
+
+
+def test_stance_noise_moves_each_stance_by_its_recorded_offset_and_the_expert_still_grasps():
+    s = rollout_worker(RolloutConfig("basket_transfer", 0, stance_noise=0.04,
+                                     duration=FIRST_MILESTONE_BY["basket_transfer"]))
+    assert not s["fell"] and s["milestones"][0], s                 # the reach made up for the offset
+    events = [(what, d) for _, what, d in s["expert_events"]]
+    offsets = [d for what, d in events if what == "stance_offset"]
+    goals = [d["goal"] for what, d in events if what == "walk_to"]
+    assert offsets and goals                                      # the first walk_to goes to the first stance
+    assert all(abs(d["forward"]) <= 0.04 and abs(d["lateral"]) <= 0.04 for d in offsets)
+    clean = rollout_worker(RolloutConfig("basket_transfer", 0, duration=4.0))
+    clean_goal = next(d["goal"] for _, what, d in clean["expert_events"] if what == "walk_to")
+    assert not any(what == "stance_offset" for _, what, _ in clean["expert_events"])
+    # The first stance moved by the offset, turned from the heading frame to the world.
+    yaw = goals[0][2]
+    c, sn = np.cos(yaw), np.sin(yaw)
+    fwd, lat = offsets[0]["forward"], offsets[0]["lateral"]
+    expected = np.array(clean_goal[:2]) - [c * fwd - sn * lat, sn * fwd + c * lat]
+    np.testing.assert_allclose(goals[0][:2], expected, atol=2e-3)  # goals are rounded to the mm
+    assert np.hypot(fwd, lat) > 1e-3

@@ -49,12 +49,18 @@ class ScriptedExpert(TaskPolicy):
     """One expert for all tasks; `noise` (rad or m/s scale) turns on DART perturbations.
 
     `resume` (expert takeover): take the task over mid-episode with that many milestones already
-    reached, from the state the robot is in (see :func:`resume_script`)."""
+    reached, from the state the robot is in (see :func:`resume_script`).
 
-    def __init__(self, noise: float = 0.0, seed: int = 0, resume: int | None = None):
+    `stance_noise` (m): every stance is moved by a seeded offset, uniform in +-stance_noise
+    along and across the heading, and the reach makes up for it: demonstrations in which the
+    grasp, relative to the pelvis, varies with where the item is seen (without it the expert
+    stops within 3 cm of one stance, and the grasp pose is nearly the same in every episode)."""
+
+    def __init__(self, noise: float = 0.0, seed: int = 0, resume: int | None = None, stance_noise: float = 0.0):
         self.noise = float(noise)
         self.seed = seed
         self.resume = resume
+        self.stance_noise = float(stance_noise)
 
     # -- TaskPolicy
     def reset(self, inst: TaskInstance, layout: CommandLayout, robot) -> None:
@@ -68,6 +74,7 @@ class ScriptedExpert(TaskPolicy):
         self.cmd = layout.nominal.copy()
         self.obs: Observation | None = None
         self.rng = np.random.default_rng(self.seed + 7919)
+        self.stance_rng = np.random.default_rng(self.seed + 104_729)     # its own: DART's draws unchanged
         self.perturb = np.zeros(layout.dim)
         self.last_label = self.cmd.copy()
         self.events: list[tuple[float, str, dict]] = []   # (t, what, details): the script's timeline
@@ -350,9 +357,15 @@ class ScriptedExpert(TaskPolicy):
 
     # -- composite skills
     def stance_for(self, p_W: np.ndarray, yaw: float, lateral: float = 0.0) -> tuple[float, float, float]:
-        """Pelvis pose that puts p_W at the reach distance ahead and `lateral` to the left."""
+        """Pelvis pose that puts p_W at the reach distance ahead and `lateral` to the left (each
+        moved by up to `stance_noise`)."""
         c, s = np.cos(yaw), np.sin(yaw)
-        off = np.array([c * REACH_FORWARD - s * lateral, s * REACH_FORWARD + c * lateral])
+        forward = REACH_FORWARD
+        if self.stance_noise > 0:
+            d_forward, d_lateral = self.stance_rng.uniform(-self.stance_noise, self.stance_noise, 2)
+            forward, lateral = forward + d_forward, lateral + d_lateral
+            self.note("stance_offset", forward=round(float(d_forward), 3), lateral=round(float(d_lateral), 3))
+        off = np.array([c * forward - s * lateral, s * forward + c * lateral])
         x, y = np.asarray(p_W)[:2] - off
         return float(x), float(y), float(yaw)
 

@@ -17,15 +17,18 @@ def check_steer(policy: str, steer: str | None) -> None:
 
 
 def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none",
-                steer: str | None = None, execute: int = 40, samples: int = 1, coherent: int = 0):
-    """Policy by name: `scripted` (the privileged expert) or `KIND:RUN` (a trained checkpoint
-    folder; the kind is checked against the checkpoint's model), optionally steered by the
-    agent of a `haf-drake steer` run."""
+                steer: str | None = None, execute: int = 40, samples: int = 1, coherent: int = 0,
+                stance_noise: float = 0.0):
+    """Policy by name: `scripted` (the privileged expert; `noise` and `stance_noise` are its)
+    or `KIND:RUN` (a trained checkpoint folder; the kind is checked against the checkpoint's
+    model), optionally steered by the agent of a `haf-drake steer` run."""
     check_steer(name, steer)
+    if stance_noise and name != "scripted":
+        raise ValueError(f"stance noise is a setting of the scripted expert, not of {name!r}")
     if name == "scripted":
         from .experts import ScriptedExpert
 
-        return ScriptedExpert(noise=noise, seed=seed)
+        return ScriptedExpert(noise=noise, seed=seed, stance_noise=stance_noise)
     kind, sep, run = name.partition(":")
     if sep and kind in ("haf", "flow", "act") and run:
         from policies.runtime import check_samples

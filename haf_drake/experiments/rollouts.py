@@ -20,6 +20,7 @@ class RolloutConfig:
     ood: bool = False
     policy: str = "scripted"
     noise: float = 0.0
+    stance_noise: float = 0.0           # the scripted expert's stance offsets (m)
     robot: str = "talos"
     record: bool = False
     duration: float | None = None
@@ -39,7 +40,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
 
     if cfg.takeover_at is None:
         policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute, cfg.samples,
-                             cfg.coherent)
+                             cfg.coherent, cfg.stance_noise)
     else:
         from ..agents.takeover import TakeoverPolicy
 
@@ -48,7 +49,8 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
         policy = TakeoverPolicy(learner, cfg.takeover_at, noise=cfg.noise, seed=cfg.seed)
     result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
                               duration=cfg.duration, record_html=cfg.record_html, qp_solver=cfg.qp_solver)
-    out = dict(result.summary.to_json(), policy=cfg.policy, noise=cfg.noise, steer=cfg.steer, latency=cfg.latency,
+    out = dict(result.summary.to_json(), policy=cfg.policy, noise=cfg.noise, stance_noise=cfg.stance_noise,
+               steer=cfg.steer, latency=cfg.latency,
                qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples, coherent=cfg.coherent,
                time_limit_s=cfg.duration)
     out.update(policy.episode_stats())
