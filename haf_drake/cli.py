@@ -573,6 +573,8 @@ def cmd_train(args) -> int:
     summary["oracle_perception"] = bool(args.oracle)
     summary["arm_space"] = args.arm_space
     summary["normalizer_from"] = args.init if args.init and not args.renormalize else "training episodes"
+    summary["data"], summary["init"] = list(args.data), args.init       # what the run was trained from
+    summary["image_size"] = model.config.image_size
     print_table({"policy": args.policy, "episodes": len(ds.episodes), "held_out_episodes": len(held),
                  "samples": len(ds), **{k: v for k, v in summary.items() if k != "val_episodes"}},
                 title=f"train {args.policy} -> {args.out}")
