@@ -398,8 +398,20 @@ def cmd_dataset(args) -> int:
                      "state_mean_abs": float(np.abs(np.asarray(stats["observation.state"]["mean"])).mean()),
                      "action_std_mean": float(np.asarray(stats["action"]["std"]).mean()),
                      "success": int(sum(bool(e.get("success")) for e in ds.episodes))})
-    print_rows(rows, ["root", "haf_task", "episodes", "frames", "fps", "mean_episode_s", "image", "state",
-                      "actions", "codec", "success"], title="datasets (validated, read back)")
+    columns = ["root", "haf_task", "episodes", "frames", "fps", "mean_episode_s", "image", "state", "actions",
+               "codec", "success"]
+    if args.grasps:
+        from .experiments.open_loop import grasp_spread
+        from .sim.robots import controller_model, load_robot_spec
+
+        for row in rows:
+            spec = load_robot_spec(row["robot"])
+            if row["action_dim"] != len(spec.channels):
+                raise ValueError(f"{row['root']}: {row['action_dim']}-dimensional actions, robot {spec.name!r} "
+                                 f"has {len(spec.channels)} command channels")
+            row.update(grasp_spread(DemoDataset(row["root"], horizon=args.horizon), spec, controller_model(spec)))
+        columns += ["grasps", "grasp_spread_m"]
+    print_rows(rows, columns, title="datasets (validated, read back)")
     _write(args, {"datasets": rows})
     return 0
 
@@ -757,6 +769,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "print shapes, fps and statistics.")
     p.add_argument("roots", nargs="+", help="dataset folders")
     p.add_argument("--horizon", type=t.count, default=100, help="action chunk length H; default: 100")
+    p.add_argument("--grasps", action="store_true",
+                   help="also how alike the grasps are: the closing hand's commanded position relative to the "
+                        "pelvis at each episode's first grasp, its mean and mean distance from it")
     _outputs(p, "write the summaries to PATH")
     p.set_defaults(func=cmd_dataset)
 

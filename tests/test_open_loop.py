@@ -172,3 +172,15 @@ def test_ablate_swaps_only_the_oracle_numbers_and_names_the_valid_ablations():
     assert out["image"] is image and out["instruction"] == ["a"] * 4
     with pytest.raises(ValueError, match="image-swap"):
         ablate({"state": state, "image": image}, "image-blur")
+
+
+def test_grasp_spread_finds_each_episodes_first_grasp(demos, talos):
+    from haf_drake.experiments.open_loop import first_grasps, grasp_spread
+
+    spec, robot = talos
+    p = first_grasps(demos, spec, robot)
+    assert p.shape == (1, 3)                                             # only episode 0 closes a gripper
+    a = demos.episode_arrays(0)["action"]
+    np.testing.assert_allclose(p[0], OpenLoopProbe(demos, [], spec, robot)._hands(a[60:61])[0, 0])
+    assert grasp_spread(demos, spec, robot)["grasp_spread_m"] == 0.0
+    assert first_grasps(demos, spec, robot, episodes=[1, 2]).shape == (0, 3)

@@ -54,6 +54,30 @@ def grasp_focus_weights(dataset, spec: RobotSpec, focus: float, *, before: int =
     return w
 
 
+def first_grasps(dataset, spec: RobotSpec, robot: RobotModel, episodes=None) -> np.ndarray:
+    """The closing hand's commanded position in the pelvis frame (forward kinematics of the
+    commanded joints) at each episode's first grasp, (grasps, 3); episodes without one are left out."""
+    probe = OpenLoopProbe(dataset, [], spec, robot)
+    out = []
+    for ep in range(len(dataset.episodes)) if episodes is None else episodes:
+        a = dataset.episode_arrays(ep)["action"]
+        closes = [(t, hand) for t, hand, closing in gripper_switches(a, spec) if closing]
+        if closes:
+            t, hand = min(closes)
+            out.append(probe._hands(a[t:t + 1])[0, hand])
+    return np.reshape(out, (-1, 3))
+
+
+def grasp_spread(dataset, spec: RobotSpec, robot: RobotModel) -> dict:
+    """How alike a dataset's grasps are, relative to the pelvis: their mean position and the mean
+    distance from it (what a model that always reaches to the mean would miss by)."""
+    p = first_grasps(dataset, spec, robot)
+    if not len(p):
+        return {"grasps": 0}
+    return {"grasps": len(p), "grasp_mean_m": p.mean(0).round(3).tolist(),
+            "grasp_spread_m": float(np.linalg.norm(p - p.mean(0), axis=1).mean())}
+
+
 class OpenLoopProbe:
     """Args:
         dataset: a `policies.demo_dataset.DemoDataset`.
