@@ -265,7 +265,7 @@ def cmd_eval(args) -> int:
     result = evaluate_to(args.json, args.policy, args.tasks, args.seeds, ood=args.ood, robot=args.robot,
                          workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
                          steer=args.steer, latency=args.latency, qp_solver=args.qp_solver, execute=args.execute,
-                         duration=args.duration, samples=args.samples, coherent=args.coherent,
+                         duration=args.duration, samples=args.samples, coherent=args.coherent, blind=args.blind,
                          on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
     rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or [])}
             for t, v in result["tasks"].items()]
@@ -790,6 +790,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--execute", type=t.count, default=40,
                    help="VLA policies: commands executed per chunk of H before replanning; default: 40 (the paper)")
     _vla_args(p)
+    p.add_argument("--blind", action="store_true",
+                   help="oracle-perception VLAs: a grey image in place of the head camera's, so the policy acts on "
+                        "its oracle numbers and proprioception alone (is perception or control the limit?)")
     add_executor_args(p)
     p.set_defaults(func=cmd_eval)
 

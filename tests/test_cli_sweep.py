@@ -84,6 +84,9 @@ CASES = [
     (["collect", "--task", "toy_storage", "--out", "{root}/x"], ["--episodes"]),
     (COLLECT + ["--samples", "2"], ["samples", "--takeover"]),
     ([*COLLECT, "--stance-noise", "-0.1"], ["--stance-noise", "'-0.1'"]),
+    ([*EVAL, "--blind"], ["blind", "flow or HAF VLA"]),
+    (["eval", "--policy", "flow:{root}/ck_vision", "--blind", "--execute", "8", *EVAL[1:]],
+     ["blind", "ck_vision", "vision model"]),
     ([*COLLECT, "--stance-noise", "0.04", "--takeover", "flow:{root}/ck_vision"], ["stance noise", "takeover"]),
     # --- regenerate
     (["regenerate", "{root}/nowhere", "--out", "{root}/x"], ["nowhere", "not a dataset folder"]),

@@ -136,6 +136,35 @@ def test_oracle_checkpoint_reads_the_privileged_target(tmp_path):
     assert len(seen) == 1 and seen[0].shape == (44,)
     assert 0.6 < seen[0][38] < 0.9 and seen[0][42] < -1.0      # toy ahead, storage box on the right
     assert policy.episode_stats()["oracle_perception"] is True
+    # Blind: the oracle numbers as before, a grey image in place of the rendered one.
+    blind = make_policy(f"flow:{tmp_path / 'run'}", 0, blind=True)
+    images = []
+    blind.reset = _wrap_reset(blind, images)
+    run_task_episode("toy_storage", 0, blind, duration=0.2)
+    assert len(images) == 1 and images[0].shape[-1] == 3 and np.all(images[0] == 128)
+    vision = build_policy("flow", layout, 38, "tiny", horizon=100)
+    ckpt.save_checkpoint(tmp_path / "vision" / "checkpoints" / "step_00000001", vision,
+                         compute_stats(SyntheticChunkDataset(layout, 38, horizon=100, size=8)), "talos", step=1)
+    with pytest.raises(ValueError, match="vision model"):
+        make_policy(f"flow:{tmp_path / 'vision'}", 0, blind=True)
+    with pytest.raises(ValueError, match="blind is a setting of a flow or HAF VLA"):
+        make_policy("scripted", 0, blind=True)
+
+
+def _wrap_reset(policy, images):
+    """Once the checkpoint is loaded on reset, record every image its model is given."""
+    reset = policy.reset
+
+    def wrapped(*a, **kw):
+        reset(*a, **kw)
+        predict_chunk = policy.policy.predict_chunk
+
+        def spy(image, *rest, **kw2):
+            images.append(np.array(image))
+            return predict_chunk(image, *rest, **kw2)
+
+        policy.policy.predict_chunk = spy
+    return wrapped
 
 
 def test_command_jerk_of_known_streams():

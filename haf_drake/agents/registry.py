@@ -18,13 +18,18 @@ def check_steer(policy: str, steer: str | None) -> None:
 
 def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none",
                 steer: str | None = None, execute: int = 40, samples: int = 1, coherent: int = 0,
-                stance_noise: float = 0.0):
+                stance_noise: float = 0.0, blind: bool = False):
     """Policy by name: `scripted` (the privileged expert; `noise` and `stance_noise` are its)
     or `KIND:RUN` (a trained checkpoint folder; the kind is checked against the checkpoint's
-    model), optionally steered by the agent of a `haf-drake steer` run."""
+    model), optionally steered by the agent of a `haf-drake steer` run; `blind`: a VLA sees a grey
+    image instead of its camera's (for oracle-perception checkpoints)."""
     check_steer(name, steer)
     if stance_noise and name != "scripted":
         raise ValueError(f"stance noise is a setting of the scripted expert, not of {name!r}")
+    if blind and not name.startswith(("flow:", "haf:")):
+        raise ValueError(f"blind is a setting of a flow or HAF VLA (an oracle-perception one), not of {name!r}")
+    if blind and steer is not None:
+        raise ValueError("blind: a steered policy plays the VLA as it was steered, with its camera")
     if name == "scripted":
         from .experts import ScriptedExpert
 
@@ -53,5 +58,5 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
         if samples != 1 and kind == "act":
             raise ValueError(f"--samples {samples}: an ACT model samples no noise (give 1)")
         return ChunkedVLAPolicy(run, kind=kind, latency=latency, seed=seed, execute=execute, samples=samples,
-                                coherent=coherent)
+                                coherent=coherent, blind=blind)
     raise ValueError(f"unknown policy {name!r}; valid: {', '.join(POLICY_KINDS)}")

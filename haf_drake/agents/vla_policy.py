@@ -66,7 +66,8 @@ class ChunkedVLAPolicy(TaskPolicy):
     uses_camera = True
 
     def __init__(self, run: str, *, kind: str | None = None, execute: int = 40, latency: str | float = "none",
-                 seed: int = 0, num_steps: int | None = None, policy=None, samples: int = 1, coherent: int = 0):
+                 seed: int = 0, num_steps: int | None = None, policy=None, samples: int = 1, coherent: int = 0,
+                 blind: bool = False):
         from policies.runtime import check_samples
 
         if execute < 1:
@@ -74,6 +75,14 @@ class ChunkedVLAPolicy(TaskPolicy):
         check_samples(samples, coherent)
         self.samples = samples                    # flow samples averaged into each chunk
         self.coherent = coherent                  # ... only those nearest the previous chunk (0: all)
+        self.blind = blind                        # a grey image in place of the camera's
+        if blind:
+            from policies import checkpoint as ckpt
+
+            meta = policy.meta if policy is not None else ckpt.read_meta(run)
+            if ORACLE_KEY not in ckpt.state_features(meta):
+                raise ValueError(f"blind: {run} is a vision model, with nothing to go on without its image "
+                                 "(blind runs are for oracle-perception checkpoints)")
         self.run, self.kind, self.execute, self.latency = run, kind, execute, parse_latency(latency)
         self.seed, self.num_steps = seed, num_steps
         self.policy = policy                      # a LoadedPolicy; loaded from `run` on reset if None
@@ -154,7 +163,8 @@ class ChunkedVLAPolicy(TaskPolicy):
     def predict(self, obs: Observation) -> tuple[np.ndarray, float]:
         """A chunk (H, D) in robot units for this observation, and the seconds it took."""
         rest = None if self.chunk is None or not self.coherent else self.chunk[self.index:]
-        chunk = self.policy.predict_chunk(obs.image, self.model_state(obs), obs.instruction, previous=rest)
+        image = np.full_like(obs.image, 128) if self.blind else obs.image
+        chunk = self.policy.predict_chunk(image, self.model_state(obs), obs.instruction, previous=rest)
         return chunk, self.policy.last_latency_s
 
     def model_state(self, obs: Observation) -> np.ndarray:

@@ -32,6 +32,7 @@ class RolloutConfig:
     takeover_at: float | None = None    # expert takeover: `policy` drives until then, the expert after
     samples: int = 1                    # VLA policies: flow samples averaged into each chunk
     coherent: int = 0                   # ... only those nearest the previous chunk's rest (0: all)
+    blind: bool = False                 # VLA policies: a grey image in place of the camera's
 
 
 def rollout_worker(cfg: RolloutConfig) -> dict:
@@ -40,7 +41,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
 
     if cfg.takeover_at is None:
         policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute, cfg.samples,
-                             cfg.coherent, cfg.stance_noise)
+                             cfg.coherent, cfg.stance_noise, cfg.blind)
     else:
         from ..agents.takeover import TakeoverPolicy
 
@@ -52,7 +53,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     out = dict(result.summary.to_json(), policy=cfg.policy, noise=cfg.noise, stance_noise=cfg.stance_noise,
                steer=cfg.steer, latency=cfg.latency,
                qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples, coherent=cfg.coherent,
-               time_limit_s=cfg.duration)
+               blind=cfg.blind, time_limit_s=cfg.duration)
     out.update(policy.episode_stats())
     if policy.events is not None:
         out["expert_events"] = [[t, what, details] for t, what, details in policy.events]
