@@ -54,6 +54,12 @@ def grasp_focus_weights(dataset, spec: RobotSpec, focus: float, *, before: int =
     return w
 
 
+def first_close(actions: np.ndarray, spec: RobotSpec) -> tuple[int, int] | None:
+    """(frame, hand index) of the first gripper closing in a (T, D) joint-command array, or None."""
+    closes = [(t, hand) for t, hand, closing in gripper_switches(actions, spec) if closing]
+    return min(closes) if closes else None
+
+
 def first_grasps(dataset, spec: RobotSpec, robot: RobotModel, episodes=None) -> np.ndarray:
     """The closing hand's commanded position in the pelvis frame (forward kinematics of the
     commanded joints) at each episode's first grasp, (grasps, 3); episodes without one are left out."""
@@ -61,9 +67,8 @@ def first_grasps(dataset, spec: RobotSpec, robot: RobotModel, episodes=None) -> 
     out = []
     for ep in range(len(dataset.episodes)) if episodes is None else episodes:
         a = dataset.episode_arrays(ep)["action"]
-        closes = [(t, hand) for t, hand, closing in gripper_switches(a, spec) if closing]
-        if closes:
-            t, hand = min(closes)
+        if (close := first_close(a, spec)) is not None:
+            t, hand = close
             out.append(probe._hands(a[t:t + 1])[0, hand])
     return np.reshape(out, (-1, 3))
 
@@ -119,9 +124,8 @@ class OpenLoopProbe:
             a = self.dataset.episode_arrays(ep)["action"]
             if self.hand_space is not None:
                 a = self.hand_space.joint_part(a)
-            closes = [(t, hand) for t, hand, closing in gripper_switches(a, self.spec) if closing]
-            if closes:
-                t, hand = min(closes)
+            if (close := first_close(a, self.spec)) is not None:
+                t, hand = close
                 t0 = max(0, t - self.execute // 2)
                 out.append((ep, t0, t - t0, hand))
         return out
@@ -182,8 +186,7 @@ class OpenLoopProbe:
         obs = {"image": np.stack([it["image"] for it in items]),
                "state": normalizer.normalize("state", np.stack([it["state"] for it in items])),
                "instruction": [it["instruction"] for it in items]}
-        out = sample_mean(model, ablate(obs, self.ablation) if self.ablation != "none" else obs,
-                          self.samples, torch.Generator().manual_seed(self.seed))
+        out = sample_mean(model, ablate(obs, self.ablation), self.samples, torch.Generator().manual_seed(self.seed))
         model.train(was_training)
         pred = normalizer.unnormalize("actions", out).cpu().numpy()[:, :self.execute]
         true = np.stack([it["actions"] for it in items])[:, :self.execute]
