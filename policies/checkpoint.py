@@ -206,10 +206,12 @@ def read_meta(path: str | Path) -> dict[str, Any]:
 
 def check_compatible(meta: Mapping[str, Any], expect_layout: ActionLayout | None = None,
                      expect_robot: str | None = None, expect_state_dim: int | None = None,
-                     where: str = "checkpoint", expect_names: Mapping[str, Sequence[str]] | None = None) -> None:
-    """Raise :class:`CheckpointMismatch` naming the first field that differs. `expect_names`
-    ("state", "actions": channel names in order) is checked against the names the checkpoint
-    was trained with, where it records them."""
+                     where: str = "checkpoint", expect_names: Mapping[str, Sequence[str]] | None = None,
+                     expect_features: Mapping[str, int] | None = None) -> None:
+    """Raise :class:`CheckpointMismatch` naming the first field that differs. `expect_state_dim`
+    is the proprioceptive width; `expect_features` (feature -> width, e.g. with privileged oracle
+    numbers) the whole state. `expect_names` ("state", "actions": channel names in order) is
+    checked against the names the checkpoint was trained with, where it records them."""
     if expect_robot is not None and meta["robot"] != expect_robot:
         raise CheckpointMismatch(f"{where} robot differs: it was made for {meta['robot']!r}, "
                                  f"expected {expect_robot!r}")
@@ -221,6 +223,9 @@ def check_compatible(meta: Mapping[str, Any], expect_layout: ActionLayout | None
     if expect_state_dim is not None and proprio != int(expect_state_dim):
         raise CheckpointMismatch(f"{where} state_dim differs: {proprio} vs expected "
                                  f"{expect_state_dim} ({PROPRIO_KEY})")
+    if expect_features is not None and state_features(meta) != dict(expect_features):
+        raise CheckpointMismatch(f"{where} state features differ: {state_features(meta)} vs "
+                                 f"expected {dict(expect_features)}")
     recorded = meta.get("channel_names") or {}
     for key, want in (expect_names or {}).items():
         have = recorded.get(key)

@@ -229,8 +229,9 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
     latest = ckpt.list_checkpoints(out_dir) if resume else []
     if latest:
         meta = ckpt.read_meta(latest[-1])
-        ckpt.check_compatible(meta, model.layout, cfg.robot, model.state_dim,
-                              where=f"resume checkpoint {latest[-1]}")
+        features = model.state_features or {ckpt.PROPRIO_KEY: int(model.state_dim)}
+        ckpt.check_compatible(meta, model.layout, cfg.robot, features[ckpt.PROPRIO_KEY],
+                              where=f"resume checkpoint {latest[-1]}", expect_features=features)
         state = ckpt.load_train_state(latest[-1])
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])

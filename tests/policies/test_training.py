@@ -52,6 +52,24 @@ def test_resume_continues_from_last_checkpoint(dataset, tmp_path):
     assert any((tmp_path / "a" / "tb").iterdir())
 
 
+def test_resume_of_an_oracle_run_checks_every_state_feature(dataset, tmp_path):
+    """A model whose state is proprioception plus privileged numbers resumes (the proprioceptive
+    width is compared with the checkpoint's, not the whole state's); other features are refused."""
+    from policies.checkpoint import PROPRIO_KEY, CheckpointMismatch
+    cfg = replace(FAST, steps=20, checkpoint_every=10)
+    features = {PROPRIO_KEY: STATE_DIM - 6, "observation.privileged.oracle": 6}
+    model = build_policy("flow", dataset.layout, STATE_DIM, "tiny")
+    model.state_features = dict(features)
+    train(model, dataset, replace(cfg, steps=10), tmp_path)
+    again = build_policy("flow", dataset.layout, STATE_DIM, "tiny")
+    again.state_features = dict(features)
+    assert train(again, dataset, cfg, tmp_path)["step"] == 20
+    other = build_policy("flow", dataset.layout, STATE_DIM, "tiny")
+    other.state_features = {PROPRIO_KEY: STATE_DIM - 3, "observation.privileged.oracle": 3}
+    with pytest.raises(CheckpointMismatch, match="state_dim differs"):
+        train(other, dataset, replace(cfg, steps=30), tmp_path)
+
+
 def test_lr_schedule_warmup_then_cosine():
     cfg = TrainConfig(steps=100, warmup_steps=10, min_lr_ratio=0.1)
     assert lr_factor(0, cfg) == pytest.approx(0.1)
