@@ -99,3 +99,50 @@ def test_a_recording_of_another_robot_is_refused(robot):
     with pytest.raises(ValueError, match="channels"):
         CoordinationMeter(robot, [j.name for j in robot.joints] + ["base_vx", "base_vy"], ["vx", "vy"],
                           [f"pelvis.{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")])
+
+
+def test_a_reach_miss_splits_into_the_command_and_its_tracking(robot):
+    """The right arm is commanded 0.3 rad off the measured joints and an item's grasp point lies
+    2 cm above where the command puts the gripper: the command misses by 2 cm, the tracking error
+    is the commanded-to-measured distance, and the hand's miss is the measured gripper's."""
+    import pinocchio as pin
+    spec = robot.spec
+    T = int(4 / DT)
+    state_names = [j.name for j in robot.joints] + ["base_vx", "base_vy"]
+    action_names = [c.name for c in spec.channels]
+    q0 = robot.q_nominal
+    state = np.zeros((T, len(state_names)))
+    state[:, :robot.na] = q0[7:]
+    action = np.zeros((T, len(action_names)))
+    for i, c in enumerate(spec.channels):
+        if c.joint and c.joint in robot.joint_index:
+            action[:, i] = q0[robot.joints[robot.joint_index[c.joint]].idx_q]
+    i_arm = action_names.index("right_1")
+    action[:, i_arm] += np.clip(np.arange(T) * DT - 1.0, 0, 1) * 0.3           # moves from 1 s to 2 s
+    for side in ("left", "right"):
+        action[:, action_names.index(f"{side}_gripper")] = 1.0
+    action[int(3 / DT):, action_names.index("right_gripper")] = 0.0
+    pelvis = list(q0[:3]) + [q0[6], q0[3], q0[4], q0[5]]                       # x y z qw qx qy qz
+    gripper = spec.grippers["right"]
+
+    def gripper_point(q):
+        data = robot.model.createData()
+        pin.framesForwardKinematics(robot.model, data, q)
+        return data.oMf[robot.model.getFrameId(gripper.frame)].act(np.asarray(gripper.grasp_point, float))
+
+    q_cmd = q0.copy()
+    q_cmd[robot.joints[robot.joint_index[spec.channels[i_arm].joint]].idx_q] += 0.3
+    commanded, measured = gripper_point(q_cmd), gripper_point(q0)
+    target = commanded + [0.0, 0.0, 0.02]
+    item = [0.5, 0.0, 0.8, 1.0, 0.0, 0.0, 0.0]                                 # its frame, world-aligned
+    pose_names = [f"{n}.{c}" for n in ("pelvis", "toy") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+    poses = np.tile(np.array(pelvis + item), (T, 1))
+    meter = CoordinationMeter(robot, state_names, action_names, pose_names,
+                              {"toy": [target - np.array(item[:3])], "absent": [np.zeros(3)]})
+    (reach,) = meter(state, action, poses)["reaches"]
+    assert reach["command_miss_m"] == pytest.approx(0.02, abs=1e-9)
+    assert reach["tracking_m"] == pytest.approx(np.linalg.norm(commanded - measured), abs=1e-9)
+    assert reach["tracking_m"] > 0.05
+    assert reach["hand_miss_m"] == pytest.approx(np.linalg.norm(target - measured), abs=1e-9)
+    (blind,) = CoordinationMeter(robot, state_names, action_names, pose_names)(state, action, poses)["reaches"]
+    assert blind["hand_miss_m"] is None and blind["tracking_m"] == pytest.approx(reach["tracking_m"])

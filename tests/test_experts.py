@@ -33,6 +33,8 @@ def test_expert_reaches_first_milestone(task):
         assert reaches, s["coordination"]                          # the grasp that made the milestone
     for r in reaches:                                              # the expert reaches standing firmly
         assert r["com_margin_min_m"] > 0.0 and r["base_drift_m"] < 0.1, r
+        if r["hand_miss_m"] is not None:                           # and closes on a grasp point (not a chain's)
+            assert r["hand_miss_m"] < 0.03 and r["command_miss_m"] < 0.03, r
 
 
 @pytest.mark.slow

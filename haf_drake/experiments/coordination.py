@@ -10,7 +10,12 @@ stores and `eval --record` keeps) and for every reach (a gripper closing):
 * `base_drift_m`: how far the pelvis travelled (horizontally) during the reach;
 * `waist_pitch_change_rad`, `waist_yaw_change_rad`: the waist's share of the reach;
 * `com_margin_min_m`: the least distance of the centre of mass's ground projection inside the
-  support polygon (the hull of the soles on the ground) during the reach; negative: outside.
+  support polygon (the hull of the soles on the ground) during the reach; negative: outside;
+* where the items' grasp points are known: `hand_miss_m`, how far the closing gripper's grasp
+  point was from the nearest item grasp point when it closed, split into `command_miss_m` (where
+  the command put it: the commanded waist and arm joints on the measured pelvis) and
+  `tracking_m` (commanded against measured): a policy that asks for the wrong place, against a
+  controller that does not get the hand where it was asked.
 
 Over the whole episode, per command group (move, head, waist, manip): command jerk RMS and the
 share of its power above `HIGH_FREQUENCY_HZ`; and the peak normalised cross-correlation between
@@ -21,6 +26,8 @@ known); `coordination_metrics` reads a recording with the robot's spec and Pinoc
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -39,7 +46,8 @@ SMOOTHING_S = 0.25           # moving-average window of both speeds
 SOLE_ON_GROUND = 0.01        # m: a sole this close to the floor supports the robot
 HIGH_FREQUENCY_HZ = 2.0      # the commanded motions of a task live below it
 MAX_LAG_S = 3.0              # cross-correlation searched within +- this lag
-REACH_MEANS = ("arm_lead_s", "base_drift_m", "waist_pitch_change_rad", "com_margin_min_m")   # over an episode's reaches
+REACH_MEANS = ("arm_lead_s", "base_drift_m", "waist_pitch_change_rad", "com_margin_min_m",   # over an episode's reaches
+               "hand_miss_m", "command_miss_m", "tracking_m")
 # The per-episode figures an evaluation's task summary averages.
 HEADLINE = REACH_MEANS + ("base_arm_xcorr",)
 
@@ -126,9 +134,12 @@ class CoordinationMeter:
         robot: the controller's Pinocchio model (its spec names channels, feet and grippers).
         state_names, action_names, pose_names: the recording's column names (the dataset's
             feature names).
+        grasp_points: item -> its grasp points in its (first body's) frame, for the items whose
+            poses the recording holds; without them a reach has no miss figures.
     """
 
-    def __init__(self, robot: RobotModel, state_names: list[str], action_names: list[str], pose_names: list[str]):
+    def __init__(self, robot: RobotModel, state_names: list[str], action_names: list[str], pose_names: list[str],
+                 grasp_points: Mapping[str, Sequence[np.ndarray]] | None = None):
         self.robot, spec = robot, robot.spec
         self.data = robot.model.createData()
         self.dt = COMMAND_PERIOD
@@ -142,6 +153,13 @@ class CoordinationMeter:
         self.joint_groups = {g: [i for i in idx if i not in grippers and spec.channels[i].joint]
                              for g, idx in self.groups.items()}
         self.joint_groups["move"] = [spec.channel_index(n) for n in ("vx", "vy", "yaw_rate")]
+        self.commanded_q = [(i, robot.joints[robot.joint_index[spec.channels[i].joint]].idx_q)
+                            for i in self.joint_groups["waist"] + self.joint_groups["manip"]]
+        self.gripper = [(robot.model.getFrameId(g.frame), np.asarray(g.grasp_point, float))   # by hand index
+                        for g in (spec.grippers[side] for side in spec.hands)]
+        self.items = [([pose_names.index(f"{item}.{c}") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")],
+                       np.asarray(points, float).reshape(-1, 3))
+                      for item, points in (grasp_points or {}).items() if f"{item}.x" in pose_names]
         self.arm_of = {}                                  # hand index -> that arm's joint channels
         for k, side in enumerate(spec.hands):                # the hand index of `gripper_switches`
             chain = self.robot.model.frames[self.robot.model.getFrameId(spec.grippers[side].frame)].parentJoint
@@ -176,6 +194,37 @@ class CoordinationMeter:
                 corners.append(pts[:, :2])
         return com[:2].copy(), (np.vstack(corners) if corners else np.zeros((0, 2)))
 
+    def gripper_point(self, q: np.ndarray, hand: int) -> np.ndarray:
+        """World position of gripper `hand`'s grasp point in configuration q."""
+        frame, point = self.gripper[hand]
+        pin.framesForwardKinematics(self.robot.model, self.data, q)
+        return self.data.oMf[frame].act(point)
+
+    def item_grasp_points(self, pose: np.ndarray) -> np.ndarray:
+        """(k, 3) world grasp points of every known item at one pose row."""
+        out = [np.zeros((0, 3))]
+        for cols, points in self.items:
+            x, y, z, qw, qx, qy, qz = pose[cols]
+            R = pin.Quaternion(qw, qx, qy, qz).normalized().toRotationMatrix()
+            out.append(np.array([x, y, z]) + points @ R.T)
+        return np.vstack(out)
+
+    def reach_misses(self, state: np.ndarray, action: np.ndarray, pose: np.ndarray, hand: int) -> dict:
+        """hand_miss_m, command_miss_m and tracking_m of gripper `hand` closing at one frame (no
+        miss figures without item grasp points)."""
+        targets = self.item_grasp_points(pose)
+        q = self.configuration(state, pose)
+        measured = self.gripper_point(q, hand)
+        for i, iq in self.commanded_q:
+            q[iq] = action[i]
+        commanded = self.gripper_point(q, hand)
+        tracking = float(np.linalg.norm(commanded - measured))
+        if not len(targets):
+            return {"hand_miss_m": None, "command_miss_m": None, "tracking_m": tracking}
+        return {"hand_miss_m": float(np.min(np.linalg.norm(targets - measured, axis=1))),
+                "command_miss_m": float(np.min(np.linalg.norm(targets - commanded, axis=1))),
+                "tracking_m": tracking}
+
     def __call__(self, state: np.ndarray, action: np.ndarray, poses: np.ndarray) -> dict:
         """Metrics of one recording: (T, S) states, (T, A) commands, (T, P) privileged poses."""
         state, action, poses = (np.asarray(a, float) for a in (state, action, poses))
@@ -204,6 +253,7 @@ class CoordinationMeter:
                 "waist_pitch_change_rad": float(np.ptp(action[window.start:window.stop, self.i_pitch])),
                 "waist_yaw_change_rad": float(np.ptp(action[window.start:window.stop, self.i_yaw])),
                 "com_margin_min_m": float(np.min(margins)),
+                **self.reach_misses(state[t_close], action[t_close], poses[t_close], hand),
             })
         arm_speed_all = smoothed(speed(action[:, self.joint_groups["manip"]], dt), win)
         rho, lag = cross_correlation_peak(base_speed, arm_speed_all, dt)
@@ -213,6 +263,6 @@ class CoordinationMeter:
                "jerk_rms": {g: command_jerk(action, idx, dt)["jerk_rms"] for g, idx in groups.items()},
                "high_frequency_share": {g: high_frequency_share(action[:, idx], 1.0 / dt) for g, idx in groups.items()}}
         for key in REACH_MEANS:
-            vals = [r[key] for r in reaches if np.isfinite(r[key])]
+            vals = [r[key] for r in reaches if r[key] is not None and np.isfinite(r[key])]
             out[key] = float(np.mean(vals)) if vals else None
         return out

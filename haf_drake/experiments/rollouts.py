@@ -70,7 +70,9 @@ def episode_coordination(result) -> dict:
     from ..tasks.rollout import object_pose_names
     from .coordination import CoordinationMeter
 
-    robot, system = result.station.handles.robot, result.policy_system
+    robot, system, inst = result.station.handles.robot, result.policy_system, result.instance
+    grasps = {name: list(m.grasp.values()) if m.grasp else [np.zeros(3)]     # as the scorer's grasp_points
+              for name, m in inst.models.items() if not m.static and m.chain is None}
     meter = CoordinationMeter(robot, proprio_names(robot), [c.name for c in robot.spec.channels],
-                              object_pose_names(result.instance))
+                              object_pose_names(inst), grasps)
     return meter(np.stack(system.states), np.stack(system.actions), np.stack(system.object_poses))
