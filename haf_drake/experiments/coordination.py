@@ -127,6 +127,11 @@ def cross_correlation_peak(a: np.ndarray, b: np.ndarray, dt: float,
     return float(full[keep][i]), float(lags[keep][i] * dt)
 
 
+def pose_columns(pose_names: list[str], body: str) -> list[int]:
+    """The recording's columns of `body`'s pose: x, y, z, qw, qx, qy, qz."""
+    return [pose_names.index(f"{body}.{c}") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+
+
 # -- a recording ---------------------------------------------------------------------------
 
 class CoordinationMeter:
@@ -145,7 +150,7 @@ class CoordinationMeter:
         self.dt = COMMAND_PERIOD
         self.joint_cols = [(state_names.index(j.name), j.idx_q) for j in robot.joints if j.name in state_names]
         self.i_base_v = [state_names.index(n) for n in ("base_vx", "base_vy")]
-        self.i_pelvis = [pose_names.index(f"pelvis.{c}") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+        self.i_pelvis = pose_columns(pose_names, "pelvis")
         if [c.name for c in spec.channels] != list(action_names):
             raise ValueError(f"the recording's actions {list(action_names)} are not robot {spec.name!r}'s channels")
         self.groups = {g: list(range(a, b)) for g, (a, b) in spec.group_slices().items()}
@@ -157,8 +162,7 @@ class CoordinationMeter:
                             for i in self.joint_groups["waist"] + self.joint_groups["manip"]]
         self.gripper = [(robot.model.getFrameId(g.frame), np.asarray(g.grasp_point, float))   # by hand index
                         for g in (spec.grippers[side] for side in spec.hands)]
-        self.items = [([pose_names.index(f"{item}.{c}") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")],
-                       np.asarray(points, float).reshape(-1, 3))
+        self.items = [(pose_columns(pose_names, item), np.asarray(points, float).reshape(-1, 3))
                       for item, points in (grasp_points or {}).items() if f"{item}.x" in pose_names]
         self.arm_of = {}                                  # hand index -> that arm's joint channels
         for k, side in enumerate(spec.hands):                # the hand index of `gripper_switches`

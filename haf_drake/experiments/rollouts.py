@@ -68,11 +68,12 @@ def episode_coordination(result) -> dict:
     """Whole-body coordination metrics (:mod:`.coordination`) of a finished episode's trace."""
     from ..tasks.observation import proprio_names
     from ..tasks.rollout import object_pose_names
+    from ..tasks.specs import local_grasp_points
     from .coordination import CoordinationMeter
 
     robot, system, inst = result.station.handles.robot, result.policy_system, result.instance
-    grasps = {name: list(m.grasp.values()) if m.grasp else [np.zeros(3)]     # as the scorer's grasp_points
-              for name, m in inst.models.items() if not m.static and m.chain is None}
+    grasps = {name: points for name, m in inst.models.items()
+              if not m.static and (points := local_grasp_points(inst, name)) is not None}
     meter = CoordinationMeter(robot, proprio_names(robot), [c.name for c in robot.spec.channels],
                               object_pose_names(inst), grasps)
     return meter(np.stack(system.states), np.stack(system.actions), np.stack(system.object_poses))

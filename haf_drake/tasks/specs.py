@@ -246,13 +246,22 @@ def item_position(s: SceneState, item: str) -> np.ndarray:
     return np.mean([X.translation() for X in s.objects[item]], axis=0)
 
 
+def local_grasp_points(inst: TaskInstance, item: str) -> list[np.ndarray] | None:
+    """Where a hand holds the item, in its (first body's) frame: its grasp points, else its
+    origin; None for a chain (held at each body's origin)."""
+    model = inst.models[item]
+    if model.chain is not None:
+        return None
+    return [np.asarray(p, float) for p in model.grasp.values()] if model.grasp else [np.zeros(3)]
+
+
 def grasp_points(inst: TaskInstance, s: SceneState, item: str) -> list[np.ndarray]:
-    """Where a hand holds the item (world): its grasp points, or each body's origin (a chain)."""
-    grasp = inst.models[item].grasp
-    if inst.models[item].chain is not None or not grasp:
+    """Where a hand holds the item (world): `local_grasp_points`, or each body's origin (a chain)."""
+    local = local_grasp_points(inst, item)
+    if local is None:
         return [X.translation() for X in s.objects[item]]
     X = s.objects[item][0]
-    return [X @ np.asarray(p, float) for p in grasp.values()]
+    return [X @ p for p in local]
 
 
 class Scorer:
