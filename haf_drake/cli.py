@@ -267,12 +267,13 @@ def cmd_eval(args) -> int:
                          steer=args.steer, latency=args.latency, qp_solver=args.qp_solver, execute=args.execute,
                          duration=args.duration, samples=args.samples, coherent=args.coherent, blind=args.blind,
                          on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
-    rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or [])}
+    rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or []),
+             "reach_follows": _follows(v.get("reach_compensation"))}
             for t, v in result["tasks"].items()]
     rows.append({"task": "average", "score": result["average_score"]})
     steered = f" steered by {args.steer}" if args.steer else ""
     print_rows(rows, ["task", "score", "success", "rollouts", "success_ci95", "falls", "errors", "milestone_rates",
-                      "duration_s", "closest_grasp_m", "jerk_rms"],
+                      "duration_s", "closest_grasp_m", "jerk_rms", "reach_follows"],
                title=f"eval {args.policy}{steered}{' (ood)' if args.ood else ''}: normalized milestone score, "
                      f"{len(args.seeds)} seeds")
     errors = [r["error"] for r in result["rollouts"] if "error" in r]
@@ -280,6 +281,13 @@ def cmd_eval(args) -> int:
         print(f"haf-drake: {len(errors)} of {len(result['rollouts'])} rollouts failed, the first: {errors[0]}",
               file=sys.stderr)
     return 1 if errors and len(errors) == len(result["rollouts"]) else 0
+
+
+def _follows(compensation: dict | None) -> str | None:
+    """A task's reach compensation as `forward/left` slopes (1: the reach follows the item)."""
+    if not compensation:
+        return None
+    return "/".join("-" if v is None else f"{v:.2f}" for v in (compensation["forward"], compensation["left"]))
 
 
 def _refuse_hand_space(*vlas: str) -> None:

@@ -144,5 +144,30 @@ def test_a_reach_miss_splits_into_the_command_and_its_tracking(robot):
     assert reach["tracking_m"] == pytest.approx(np.linalg.norm(commanded - measured), abs=1e-9)
     assert reach["tracking_m"] > 0.05
     assert reach["hand_miss_m"] == pytest.approx(np.linalg.norm(target - measured), abs=1e-9)
+    # the pelvis faces +x: its heading frame is the world's, shifted to the pelvis
+    assert np.subtract(reach["item_H_m"], reach["command_H_m"]) == pytest.approx([0.0, 0.0, 0.02], abs=1e-9)
+    assert reach["item_H_m"] == pytest.approx(target - q0[:3], abs=1e-9)
     (blind,) = CoordinationMeter(robot, state_names, action_names, pose_names)(state, action, poses)["reaches"]
     assert blind["hand_miss_m"] is None and blind["tracking_m"] == pytest.approx(reach["tracking_m"])
+
+
+def test_reach_compensation_is_the_slope_of_the_command_on_the_item():
+    """A reach that goes where the item is follows it with slope 1, one that goes to the same
+    place whatever the item's with 0, one that makes up for a third of it with 1/3; fewer than
+    three reaches say nothing."""
+    from haf_drake.experiments.coordination import reach_compensation
+
+    rng = np.random.default_rng(0)
+    items = np.column_stack([0.43 + rng.uniform(-0.1, 0.1, 8), -0.15 + rng.uniform(-0.1, 0.1, 8), np.full(8, -0.36)])
+
+    def reaches(command):
+        return [{"item_H_m": list(i), "command_H_m": list(c)} for i, c in zip(items, command)]
+
+    follows = reach_compensation(reaches(items))
+    assert follows["forward"] == pytest.approx(1.0) and follows["left"] == pytest.approx(1.0)
+    assert follows["reaches"] == 8 and follows["item_sd_m"][0] == pytest.approx(items[:, 0].std())
+    fixed = reach_compensation(reaches(np.tile([0.45, -0.15, -0.36], (8, 1))) + [None, {"item_H_m": None}])
+    assert fixed["forward"] == pytest.approx(0.0, abs=1e-12) and fixed["reaches"] == 8
+    third = reach_compensation(reaches(items / 3 + 0.1))
+    assert third["forward"] == pytest.approx(1 / 3) and third["left"] == pytest.approx(1 / 3)
+    assert reach_compensation(reaches(items)[:2]) is None

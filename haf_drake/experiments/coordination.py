@@ -35,6 +35,7 @@ from scipy.signal import welch
 from scipy.spatial import ConvexHull
 
 from controllers.model import RobotModel
+from controllers.rotations import R_from_quat_xyzw, rot_z, yaw_of
 
 from ..agents.vla_policy import command_jerk
 from ..sim.sources import COMMAND_PERIOD
@@ -127,6 +128,23 @@ def cross_correlation_peak(a: np.ndarray, b: np.ndarray, dt: float,
     return float(full[keep][i]), float(lags[keep][i] * dt)
 
 
+def reach_compensation(first_reaches: Sequence[dict | None]) -> dict | None:
+    """How far the commanded hand follows where the stance left the item, over the first closing
+    reach of each episode: the least-squares slope of `command_H_m` on `item_H_m`, forward and
+    left (1: the reach makes up for every stance error, as the expert's; 0: it goes to the same
+    place whatever the item's), with the spread of the item positions it was fitted on. None
+    with fewer than 3 reaches."""
+    pairs = [(r["item_H_m"], r["command_H_m"]) for r in first_reaches if r and r.get("item_H_m") is not None]
+    if len(pairs) < 3:
+        return None
+    item, command = (np.asarray(a, float)[:, :2] for a in zip(*pairs))
+    d_item, d_command = item - item.mean(axis=0), command - command.mean(axis=0)
+    var = (d_item ** 2).sum(axis=0)
+    slope = [float((d_item[:, k] @ d_command[:, k]) / var[k]) if var[k] > 1e-12 else None for k in range(2)]
+    return {"forward": slope[0], "left": slope[1], "item_sd_m": [float(v) for v in item.std(axis=0)],
+            "reaches": len(pairs)}
+
+
 def pose_columns(pose_names: list[str], body: str) -> list[int]:
     """The recording's columns of `body`'s pose: x, y, z, qw, qx, qy, qz."""
     return [pose_names.index(f"{body}.{c}") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
@@ -214,8 +232,10 @@ class CoordinationMeter:
         return np.vstack(out)
 
     def reach_misses(self, state: np.ndarray, action: np.ndarray, pose: np.ndarray, hand: int) -> dict:
-        """hand_miss_m, command_miss_m and tracking_m of gripper `hand` closing at one frame (no
-        miss figures without item grasp points)."""
+        """hand_miss_m, command_miss_m and tracking_m of gripper `hand` closing at one frame, and
+        (forward, left, up) in the pelvis heading frame from the pelvis of the item grasp point
+        nearest the command (`item_H_m`, where the stance left the item) and of the commanded
+        grasp point (`command_H_m`); no miss figures without item grasp points."""
         targets = self.item_grasp_points(pose)
         q = self.configuration(state, pose)
         measured = self.gripper_point(q, hand)
@@ -224,10 +244,16 @@ class CoordinationMeter:
         commanded = self.gripper_point(q, hand)
         tracking = float(np.linalg.norm(commanded - measured))
         if not len(targets):
-            return {"hand_miss_m": None, "command_miss_m": None, "tracking_m": tracking}
+            return {"hand_miss_m": None, "command_miss_m": None, "tracking_m": tracking,
+                    "item_H_m": None, "command_H_m": None}
+        target = targets[np.argmin(np.linalg.norm(targets - commanded, axis=1))]
+        p_WP = q[:3]
+        R_HW = rot_z(yaw_of(R_from_quat_xyzw(*q[3:7]))).T
         return {"hand_miss_m": float(np.min(np.linalg.norm(targets - measured, axis=1))),
                 "command_miss_m": float(np.min(np.linalg.norm(targets - commanded, axis=1))),
-                "tracking_m": tracking}
+                "tracking_m": tracking,
+                "item_H_m": [float(v) for v in R_HW @ (target - p_WP)],
+                "command_H_m": [float(v) for v in R_HW @ (commanded - p_WP)]}
 
     def __call__(self, state: np.ndarray, action: np.ndarray, poses: np.ndarray) -> dict:
         """Metrics of one recording: (T, S) states, (T, A) commands, (T, P) privileged poses."""

@@ -12,6 +12,7 @@ import numpy as np
 from ..agents.registry import make_policy
 from ..tasks.rollout import success
 from .coordination import HEADLINE as COORDINATION_HEADLINE
+from .coordination import reach_compensation
 from .executor import is_error, run_map
 from .recipe import Recipe
 from .report import mean_of, success_interval, write_jsonl
@@ -82,12 +83,19 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
                     "closest_grasp_m": mean_of(r.get("closest_grasp_m") for r in rs),
                     "jerk_rms": mean_of(r.get("jerk_rms") for r in rs),
                     "coordination": {k: mean_of((r.get("coordination") or {}).get(k) for r in rs)
-                                     for k in COORDINATION_HEADLINE}}
+                                     for k in COORDINATION_HEADLINE},
+                    "reach_compensation": reach_compensation([first_reach(r) for r in rs])}
     average = float(np.mean([v["score"] for v in table.values()])) if table else 0.0
     return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "execute": execute,
             "samples": samples, "coherent": coherent, "blind": blind,
             "qp_solver": qp_solver, "tasks": table,
             "average_score": average, "rollouts": rollouts}
+
+
+def first_reach(rollout: dict) -> dict | None:
+    """The first closing reach of a rollout's coordination figures, if any."""
+    reaches = (rollout.get("coordination") or {}).get("reaches") or []
+    return reaches[0] if reaches else None
 
 
 def evaluate_to(json_path: str | Path | None, policy: str, tasks: list[str], seeds: list[int], *,
