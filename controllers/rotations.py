@@ -1,5 +1,5 @@
-"""Rotation helpers, one home: quaternions to matrices, the yaw of a rotation, planar rotations
-and angle wrapping (thin wrappers over Pinocchio where it has them)."""
+"""Rotation helpers, one home: quaternions to matrices, the yaw of a rotation, planar rotations,
+angle wrapping and a body's heading frame (thin wrappers over Pinocchio where it has them)."""
 
 from __future__ import annotations
 
@@ -44,3 +44,9 @@ def rot_z(yaw: float) -> np.ndarray:
     """3D rotation by `yaw` about z."""
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def in_heading_frame(p_W: np.ndarray, R_WB: np.ndarray, p_WB: np.ndarray) -> np.ndarray:
+    """World point(s) p_W (..., 3) in body B's heading frame: origin at B, x along B's heading,
+    z up (B's roll and pitch ignored)."""
+    return (np.asarray(p_W, float) - np.asarray(p_WB, float)) @ rot_z(yaw_of(R_WB))

@@ -35,7 +35,7 @@ from scipy.signal import welch
 from scipy.spatial import ConvexHull
 
 from controllers.model import RobotModel
-from controllers.rotations import R_from_quat_xyzw, rot_z, yaw_of
+from controllers.rotations import R_from_quat_xyzw, in_heading_frame
 
 from ..agents.vla_policy import command_jerk
 from ..sim.sources import COMMAND_PERIOD
@@ -246,14 +246,13 @@ class CoordinationMeter:
         if not len(targets):
             return {"hand_miss_m": None, "command_miss_m": None, "tracking_m": tracking,
                     "item_H_m": None, "command_H_m": None}
-        target = targets[np.argmin(np.linalg.norm(targets - commanded, axis=1))]
-        p_WP = q[:3]
-        R_HW = rot_z(yaw_of(R_from_quat_xyzw(*q[3:7]))).T
+        to_command = np.linalg.norm(targets - commanded, axis=1)
+        nearest = int(np.argmin(to_command))
+        item_H, command_H = in_heading_frame([targets[nearest], commanded], R_from_quat_xyzw(*q[3:7]), q[:3])
         return {"hand_miss_m": float(np.min(np.linalg.norm(targets - measured, axis=1))),
-                "command_miss_m": float(np.min(np.linalg.norm(targets - commanded, axis=1))),
+                "command_miss_m": float(to_command[nearest]),
                 "tracking_m": tracking,
-                "item_H_m": [float(v) for v in R_HW @ (target - p_WP)],
-                "command_H_m": [float(v) for v in R_HW @ (commanded - p_WP)]}
+                "item_H_m": item_H.tolist(), "command_H_m": command_H.tolist()}
 
     def __call__(self, state: np.ndarray, action: np.ndarray, poses: np.ndarray) -> dict:
         """Metrics of one recording: (T, S) states, (T, A) commands, (T, P) privileged poses."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.rotations import yaw_of
+from controllers.rotations import in_heading_frame
 
 from .specs import SceneState, TaskInstance, _inside, grasp_points, item_position
 
@@ -46,9 +46,6 @@ def goal_W(inst: TaskInstance) -> np.ndarray:
 def oracle_state(inst: TaskInstance, s: SceneState) -> np.ndarray:
     """(6,) float32: grasp point of the target item, then its goal, in the pelvis heading frame."""
     X_WP = s.pelvis
-    yaw = yaw_of(X_WP.rotation().matrix())
-    c, si = np.cos(yaw), np.sin(yaw)
-    R_HW = np.array([[c, si, 0.0], [-si, c, 0.0], [0.0, 0.0, 1.0]])
-    p_WP = X_WP.translation()
     item = np.mean(grasp_points(inst, s, target_item(inst, s)), axis=0)
-    return np.concatenate([R_HW @ (item - p_WP), R_HW @ (goal_W(inst) - p_WP)]).astype(np.float32)
+    return in_heading_frame([item, goal_W(inst)], X_WP.rotation().matrix(), X_WP.translation()
+                            ).reshape(6).astype(np.float32)
