@@ -465,6 +465,20 @@ def _training_data(data: list[str], spec, horizon: int, cache_gb: float | None, 
     return ds, hands
 
 
+BASE_MOTION = ("vx", "vy", "yaw_rate", "walk")    # the move channels that decide where the robot stops
+
+
+def _skip_noisy_stops(ds) -> list[int]:
+    """Take the base motion of every episode collected with stance noise out of training; the
+    episodes (indices into `ds.episodes`)."""
+    noisy = [i for i, e in enumerate(ds.episodes) if e["info"].get("stance_noise")]
+    if not noisy:
+        raise ValueError("--skip-noisy-stops: none of these datasets' episodes was collected with --stance-noise")
+    ds.skip_channels(noisy, BASE_MOTION)
+    print(f"--skip-noisy-stops: no base motion trained in {len(noisy)} of {len(ds.episodes)} episodes", file=sys.stderr)
+    return noisy
+
+
 def cmd_probe(args) -> int:
     """Open-loop metrics of a checkpoint on the episodes its training run held out."""
     from dataclasses import asdict
@@ -537,6 +551,7 @@ def cmd_train(args) -> int:
             raise ValueError(f"--init {args.init} has arm space {ckpt.arm_space(meta)!r}, not --arm-space "
                              f"{args.arm_space}")
     ds, hands = _training_data(args.data, spec, args.horizon, args.cache_gb, args.oracle, args.arm_space)
+    noisy_stops = _skip_noisy_stops(ds) if args.skip_noisy_stops else []
     layout = ActionLayout(hands.group_slices() if hands else spec.group_slices())
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
                       warmup_steps=min(100, max(1, args.steps // 10)), val_episodes=args.val_episodes,
@@ -591,6 +606,7 @@ def cmd_train(args) -> int:
                                for e in held]
     summary["state_features"] = ds.state_features
     summary["oracle_perception"] = bool(args.oracle)
+    summary["noisy_stop_episodes_without_base_motion"] = len(noisy_stops)
     summary["arm_space"] = args.arm_space
     summary["normalizer_from"] = args.init if args.init and not args.renormalize else "training episodes"
     summary["data"], summary["init"] = list(args.data), args.init       # what the run was trained from
@@ -714,6 +730,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grasp-focus", type=t.positive, default=1.0, metavar="W",
                    help="draw the decisions of the 3 s before and 0.25 s after each gripper switch (the "
                         "reach, close and release, about 1/6 of the frames) W times as often; default: 1")
+    p.add_argument("--skip-noisy-stops", action="store_true",
+                   help="in episodes collected with --stance-noise, train no base motion (" + ", ".join(BASE_MOTION)
+                        + "): their stops are off by design, the reach from there is what they teach")
     p.add_argument("--no-augment", action="store_true",
                    help="train without image augmentation (random shift, brightness, contrast)")
     p.add_argument("--image-dropout", type=t.probability, default=0.0, metavar="P",

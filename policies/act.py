@@ -88,8 +88,11 @@ class ACTPolicy(ChunkPolicyMixin, nn.Module):
         eps = torch.randn(mu.shape, generator=generator).to(mu)
         z = mu + eps * (0.5 * logvar).exp()
         pred = self._decode(obs, z)
-        w = step_mask.to(pred.dtype).unsqueeze(-1)
-        l1 = ((pred - actions).abs() * w).sum() / (w.sum() * pred.shape[-1]).clamp_min(1.0)
+        w = step_mask.to(pred.dtype).unsqueeze(-1).expand_as(pred)
+        channel_mask = batch.get("channel_mask")
+        if channel_mask is not None:
+            w = w * torch.as_tensor(channel_mask).to(pred).unsqueeze(1)
+        l1 = ((pred - actions).abs() * w).sum() / w.sum().clamp_min(1.0)
         kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(-1).mean()
         loss = l1 + self.config.kl_weight * kl
         return loss, {"loss": float(loss.detach()), "l1": float(l1.detach()),

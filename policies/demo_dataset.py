@@ -4,8 +4,9 @@ format and its writer are :mod:`policies.lerobot`.
 Items follow the training contract of :mod:`policies.synthetic` (consumed by
 :mod:`policies.train`): {"image": uint8 (H,W,3), "state": float32 (S,), "instruction": str,
 "actions": float32 (horizon, A), "action_mask": bool (horizon,), "episode_index": int,
-"frame_index": int}. The chunk starts at the item's frame; past the episode end it repeats
-the last action and the mask is False (as LeRobot pads).
+"frame_index": int}, and "channel_mask": bool (A,) once :meth:`DemoDataset.skip_channels` has
+taken channels of some episodes out of training. The chunk starts at the item's frame; past the
+episode end it repeats the last action and the mask is False (as LeRobot pads).
 
 State, action and task columns of every episode are loaded at construction; each episode's
 video is decoded whole on first use and kept in an LRU cache bounded by ``cache_bytes``.
@@ -166,6 +167,7 @@ class DemoDataset(Dataset):
         # The episode (index into `episodes`) of every item: validation holds out whole episodes.
         self.item_episodes = np.repeat(np.arange(len(self._eps)), np.diff(self._starts))
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._channel_masks: dict[int, np.ndarray] = {}
 
     # -- construction
 
@@ -289,14 +291,31 @@ class DemoDataset(Dataset):
         idx = np.arange(t, t + self.horizon)
         return action[np.minimum(idx, len(action) - 1)], idx < len(action)
 
+    def skip_channels(self, episodes: Iterable[int], channels: Sequence[str]) -> None:
+        """Take the action `channels` (names of :attr:`action_names`) of `episodes` (indices
+        into :attr:`episodes`) out of training: from now on every item carries a
+        "channel_mask", False on those channels of those episodes' items."""
+        names = self.action_names
+        unknown = [c for c in channels if c not in names]
+        if unknown:
+            raise ValueError(f"unknown action channels {unknown}; the datasets have {names}")
+        keep = np.array([n not in channels for n in names])
+        for ep in episodes:
+            if not 0 <= int(ep) < len(self._eps):
+                raise IndexError(f"episode {ep} out of range for {len(self._eps)} episodes")
+            self._channel_masks[int(ep)] = keep & self._channel_masks.get(int(ep), True)
+
     def __getitem__(self, i: int) -> dict:
         ep, t = self._locate(int(i))
         e = self._eps[ep]
         actions, mask = self.chunk(ep, t)
-        return {"image": self.frames(ep)[t].copy(), "state": e["state"][t].copy(),
+        item = {"image": self.frames(ep)[t].copy(), "state": e["state"][t].copy(),
                 "instruction": self._roots[e["root"]].tasks[int(e["task_index"][t])],
                 "actions": actions, "action_mask": mask,
                 "episode_index": int(e["row"]["episode_index"]), "frame_index": t}
+        if self._channel_masks:
+            item["channel_mask"] = self._channel_masks.get(ep, np.ones(len(self.action_names), bool)).copy()
+        return item
 
     # -- video
 

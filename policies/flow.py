@@ -49,14 +49,26 @@ def flow_targets(actions: torch.Tensor, noise: torch.Tensor, tau: torch.Tensor,
 
 
 def masked_flow_loss(velocity: torch.Tensor, target: torch.Tensor,
-                     step_mask: torch.Tensor | None = None) -> torch.Tensor:
+                     step_mask: torch.Tensor | None = None,
+                     channel_mask: torch.Tensor | None = None) -> torch.Tensor:
     """Mean squared error over valid (non padded) steps and ALL dimensions (eq. 4's 1/(HD)
-    normalisation, restricted to valid steps). step_mask (B,H) bool, True = real step."""
+    normalisation, restricted to valid steps). step_mask (B,H) bool, True = real step;
+    channel_mask (B,D) bool, False = a dimension this sample does not train."""
     err = (velocity - target).pow(2)
-    if step_mask is None:
+    if step_mask is None and channel_mask is None:
         return err.mean()
-    w = step_mask.to(err.dtype).unsqueeze(-1)
-    return (err * w).sum() / (w.sum() * err.shape[-1]).clamp_min(1.0)
+    w = torch.ones_like(err)
+    if step_mask is not None:
+        w = w * step_mask.to(err.dtype).unsqueeze(-1)
+    if channel_mask is not None:
+        w = w * channel_mask.to(err.dtype).unsqueeze(1)
+    return (err * w).sum() / w.sum().clamp_min(1.0)
+
+
+def loss_masks(batch, device) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """A batch's "action_mask" (B,H) and "channel_mask" (B,D) on `device` (None where absent)."""
+    return tuple(None if batch.get(k) is None else torch.as_tensor(batch[k]).to(device)
+                 for k in ("action_mask", "channel_mask"))
 
 
 def euler_integrate(velocity_fn: VelocityFn, x0: torch.Tensor, num_steps: int,

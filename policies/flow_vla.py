@@ -13,7 +13,8 @@ tokens do not see action tokens), used to test the cache and to benchmark withou
 
 Inputs are normalized (see :mod:`policies.normalize`); batches are dicts with "image" uint8
 (B,H,W,3), "state" (B,S), "instruction" list[str], and for training "actions" (B,H,D) and
-optional "action_mask" (B,H) bool (False = padded step past the episode end, ignored).
+optional "action_mask" (B,H) bool (False = padded step past the episode end, ignored) and
+"channel_mask" (B,D) bool (False = a channel this sample does not train).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from torch import nn
 from .action_expert import ActionExpert
 from .backbone import Backbone, KVCache, Obs, PrefixEncoder, as_batch_obs, attend
 from .configs import FlowVLAConfig
-from .flow import euler_integrate, flow_targets, masked_flow_loss, sample_time
+from .flow import euler_integrate, flow_targets, loss_masks, masked_flow_loss, sample_time
 from .layout import ActionLayout
 from .policy_base import ChunkPolicyMixin
 
@@ -95,8 +96,7 @@ class FlowVLA(ChunkPolicyMixin, nn.Module):
                      generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
         """Flow-matching loss on a normalized batch; padded steps are ignored."""
         actions = batch["actions"].to(self.device, torch.float32)
-        step_mask = batch.get("action_mask")
-        step_mask = None if step_mask is None else step_mask.to(self.device)
+        step_mask, channel_mask = loss_masks(batch, self.device)
         cache = self.encode_prefix(batch)
         if noise is None:
             noise = torch.randn(actions.shape, generator=generator).to(actions)
@@ -104,7 +104,7 @@ class FlowVLA(ChunkPolicyMixin, nn.Module):
             tau = sample_time(actions.shape[0], self.config.time_distribution, generator,
                               (self.config.beta_a, self.config.beta_b)).to(actions)
         x, u = flow_targets(actions, noise, tau)
-        loss = masked_flow_loss(self.expert(x, tau, cache), u, step_mask)
+        loss = masked_flow_loss(self.expert(x, tau, cache), u, step_mask, channel_mask)
         return loss, {"loss": float(loss.detach())}
 
     # ------------------------------------------------------------------ inference

@@ -27,7 +27,7 @@ from torch import nn
 
 from .backbone import Backbone, KVCache, Obs, as_batch_obs
 from .configs import FlowVLAConfig
-from .flow import euler_integrate, flow_targets, masked_flow_loss, sample_time
+from .flow import euler_integrate, flow_targets, loss_masks, masked_flow_loss, sample_time
 from .flow_vla import FlowVLA
 from .layout import ARM_FIRST, DEFAULT_HIERARCHY, ActionLayout
 from .policy_base import ChunkPolicyMixin
@@ -128,8 +128,7 @@ class HAFVLA(ChunkPolicyMixin, nn.Module):
         instead of five."""
         cfg = self.config
         actions = batch["actions"].to(self.device, torch.float32)
-        step_mask = batch.get("action_mask")
-        step_mask = None if step_mask is None else step_mask.to(self.device)
+        masks = loss_masks(batch, self.device)
         b = actions.shape[0]
         cache = self.encode_prefix(batch)
         if noise is None:
@@ -141,12 +140,11 @@ class HAFVLA(ChunkPolicyMixin, nn.Module):
         if stages is None and self.stage_loss == "sampled":
             stages = torch.randint(1, NUM_STAGES + 1, (b,), generator=generator)
         if stages is not None:
-            return self._sampled_stage_loss(actions, step_mask, cache, noise, tau, stages.to(self.device))
+            return self._sampled_stage_loss(actions, masks, cache, noise, tau, stages.to(self.device))
         extra, total, info = None, 0.0, {}
         for s in range(1, NUM_STAGES + 1):
             x, u = flow_targets(actions, noise[s - 1], tau[s - 1], self.stage_mask(s))
-            loss_s = masked_flow_loss(self.velocity(x, tau[s - 1], cache, extra, s), u,
-                                      step_mask)
+            loss_s = masked_flow_loss(self.velocity(x, tau[s - 1], cache, extra, s), u, *masks)
             total = total + loss_s
             info[f"loss_stage{s}"] = float(loss_s.detach())
             if s < NUM_STAGES:  # teacher forcing: caches from masked ground truth
@@ -155,7 +153,7 @@ class HAFVLA(ChunkPolicyMixin, nn.Module):
         info["loss"] = float(total.detach())
         return total, info
 
-    def _sampled_stage_loss(self, actions, step_mask, cache, noise, tau, stages) -> tuple[torch.Tensor, dict]:
+    def _sampled_stage_loss(self, actions, masks, cache, noise, tau, stages) -> tuple[torch.Tensor, dict]:
         """Each sample's own stage loss, times the number of stages, averaged over the batch."""
         b = actions.shape[0]
         total, info = actions.new_zeros(()), {}
@@ -168,7 +166,7 @@ class HAFVLA(ChunkPolicyMixin, nn.Module):
                 sub_extra = None if extra is None else extra.select(mine)
                 x, u = flow_targets(actions[idx], noise[s - 1][idx], tau[s - 1][idx], self.stage_mask(s))
                 loss_s = masked_flow_loss(self.velocity(x, tau[s - 1][idx], cache.select(idx), sub_extra, s), u,
-                                          None if step_mask is None else step_mask[idx])
+                                          *(None if m is None else m[idx] for m in masks))
                 total = total + NUM_STAGES * loss_s * (len(idx) / b)
                 info[f"loss_stage{s}"] = float(loss_s.detach())
             if s < NUM_STAGES:

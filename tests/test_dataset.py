@@ -185,3 +185,31 @@ def test_bad_episode_rejected(tmp_path):
     with pytest.raises(ValueError, match="even"):
         writer(tmp_path / "odd", image_shape=(63, 64, 3))
     assert w.num_episodes == 0
+
+
+def test_skipped_channels_are_masked_in_their_episodes_only(root):
+    ds = DemoDataset(root, horizon=5)
+    assert "channel_mask" not in ds[0]
+    ds.skip_channels([1], ["a0"])
+    assert ds[12 + 4]["channel_mask"].tolist() == [False, True]      # episode 1
+    assert ds[0]["channel_mask"].tolist() == [True, True]
+    with pytest.raises(ValueError, match="a0"):
+        ds.skip_channels([0], ["vx"])
+
+
+def test_skip_noisy_stops_masks_base_motion_of_stance_noise_episodes(tmp_path):
+    from haf_drake.cli import BASE_MOTION, _skip_noisy_stops
+
+    names = list(BASE_MOTION) + ["pelvis_height"]
+    w = writer(tmp_path / "noisy", action_names=names)
+    for ep, stance_noise in enumerate((0.0, 0.12)):
+        e = episode(ep, 6) | {"action": np.zeros((6, len(names))), "info": {"stance_noise": stance_noise}}
+        w.add_episode(e.pop("frames"), e.pop("state"), e.pop("action"), e.pop("instruction"), **e)
+    ds = DemoDataset(tmp_path / "noisy", horizon=3)
+    assert _skip_noisy_stops(ds) == [1]
+    assert ds[6]["channel_mask"].tolist() == [False] * 4 + [True]      # episode 1: only the squat trains
+    assert ds[0]["channel_mask"].all()
+    clean = writer(tmp_path / "clean")
+    add(clean, 0, 4)
+    with pytest.raises(ValueError, match="stance-noise"):
+        _skip_noisy_stops(DemoDataset(tmp_path / "clean", horizon=3))

@@ -86,6 +86,43 @@ def test_seeded_sampling_deterministic(layout):
     assert torch.equal(a, b) and not torch.allclose(a, c)
 
 
+def test_masked_loss_leaves_out_the_masked_channels_of_their_samples():
+    g = torch.Generator().manual_seed(1)
+    v = torch.randn(2, 8, 5, generator=g, requires_grad=True)
+    u = torch.randn(2, 8, 5, generator=g)
+    steps = torch.ones(2, 8, dtype=torch.bool)
+    steps[0, 6:] = False
+    channels = torch.ones(2, 5, dtype=torch.bool)
+    channels[1, :3] = False                       # sample 1 trains no channel 0-2
+    loss = masked_flow_loss(v, u, steps, channels)
+    loss.backward()
+    keep = steps[..., None] & channels[:, None, :]
+    assert torch.equal(v.grad.abs() > 0, keep)
+    assert torch.allclose(loss, (v - u).pow(2)[keep].mean())
+    assert torch.allclose(masked_flow_loss(v, u, None, torch.ones(2, 5, dtype=torch.bool)),
+                          masked_flow_loss(v, u))
+
+
+def test_a_channel_mask_keeps_those_targets_out_of_the_loss(layout):
+    m = tiny_flow(layout)
+    batch = make_batch(layout)
+    g = torch.Generator().manual_seed(3)
+    noise, tau = torch.randn(batch["actions"].shape, generator=g), torch.rand(3, generator=g)
+    channels = torch.ones(3, layout.dim, dtype=torch.bool)
+    channels[2, layout.slice("move")] = False
+    masked = dict(batch, channel_mask=channels)
+    # move sample 2's move targets, and its noise so that the noisy input X_tau stays the same
+    d = torch.zeros_like(noise)
+    d[2, :, layout.slice("move")] = 5.0
+    moved = dict(actions=batch["actions"] + d, noise=noise - (tau / (1 - tau))[:, None, None] * d, tau=tau)
+
+    def loss(b, actions=None, noise=noise, tau=tau):
+        return m.compute_loss(b if actions is None else dict(b, actions=actions), noise=noise, tau=tau)[0]
+
+    assert torch.allclose(loss(masked, **moved), loss(masked))
+    assert not torch.allclose(loss(batch, **moved), loss(batch))
+
+
 def test_loss_uses_all_conditioning(layout):
     m = tiny_flow(layout)
     batch = make_batch(layout)

@@ -72,6 +72,27 @@ def test_stage_losses_ignore_padded_steps(layout):
     assert not torch.allclose(loss, loss_all)
 
 
+@pytest.mark.parametrize("stages", [None, torch.tensor([1, 3, 2])])
+def test_stage_losses_leave_out_masked_channels(layout, stages):
+    m = tiny_haf(layout)                            # all stages per sample, or sample 1 trains stage 3
+    batch = make_batch(layout)
+    noise, tau = fixed_noise(layout)
+    channels = torch.ones(3, layout.dim, dtype=torch.bool)
+    channels[1, layout.slice("manip")] = False
+    masked = dict(batch, channel_mask=channels)
+    # move sample 1's arm targets, and each stage's noise so that its noisy input stays the same
+    d = torch.zeros_like(batch["actions"])
+    d[1, :, layout.slice("manip")] = 5.0
+    moved_noise = noise - (tau / (1 - tau))[..., None, None] * d
+
+    def loss(b, actions=None, noise=noise):
+        b = b if actions is None else dict(b, actions=actions)
+        return m.compute_loss(b, noise=noise, tau=tau, stages=stages)[0]
+
+    assert torch.allclose(loss(masked, batch["actions"] + d, moved_noise), loss(masked))
+    assert not torch.allclose(loss(batch, batch["actions"] + d, moved_noise), loss(batch))
+
+
 def test_teacher_forcing_uses_ground_truth(layout, monkeypatch):
     m = tiny_haf(layout)
     batch = make_batch(layout)
