@@ -237,7 +237,8 @@ def cmd_collect(args) -> int:
     from .experiments.executor import resolve_backend
 
     summary = collect(args.task, args.episodes, args.out, robot=args.robot, noise=args.noise,
-                      stance_noise=args.stance_noise, keep_failed=args.keep_failed, workers=args.workers,
+                      stance_noise=args.stance_noise, restep=args.restep, keep_failed=args.keep_failed,
+                      workers=args.workers,
                       backend=resolve_backend(args),
                       ray_address=args.ray_address, first_seed=args.first_seed, duration=args.duration,
                       qp_solver=args.qp_solver, allow_eval_seeds=args.allow_eval_seeds,
@@ -469,9 +470,10 @@ BASE_MOTION = ("vx", "vy", "yaw_rate", "walk")    # the move channels that decid
 
 
 def _skip_noisy_stops(ds) -> list[int]:
-    """Take the base motion of every episode collected with stance noise out of training; the
-    episodes (indices into `ds.episodes`)."""
-    noisy = [i for i, e in enumerate(ds.episodes) if e["info"].get("stance_noise")]
+    """Take the base motion of every episode collected with stance noise (and no restep, whose
+    step on to the right stance is what it teaches) out of training; the episodes (indices into
+    `ds.episodes`)."""
+    noisy = [i for i, e in enumerate(ds.episodes) if e["info"].get("stance_noise") and not e["info"].get("restep")]
     if not noisy:
         raise ValueError("--skip-noisy-stops: none of these datasets' episodes was collected with --stance-noise")
     ds.skip_channels(noisy, BASE_MOTION)
@@ -666,6 +668,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stance-noise", type=t.non_negative, default=0.0, metavar="M",
                    help="the expert stops up to M metres off each stance (along and across its heading) and "
                         "reaches from there, so the grasp varies with where the item is seen; default: 0")
+    p.add_argument("--restep", action="store_true",
+                   help="with --stance-noise: the expert stops at the offset stance, then steps on to the right "
+                        "one and reaches from there (demonstrations of correcting a stop that is off)")
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes that did not reach all milestones")
     p.add_argument("--first-seed", type=t.seed, default=0,
                    help="first seed to try (the evaluation seeds 100-199 are skipped); default: 0")
@@ -731,8 +736,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw the decisions of the 3 s before and 0.25 s after each gripper switch (the "
                         "reach, close and release, about 1/6 of the frames) W times as often; default: 1")
     p.add_argument("--skip-noisy-stops", action="store_true",
-                   help="in episodes collected with --stance-noise, train no base motion (" + ", ".join(BASE_MOTION)
-                        + "): their stops are off by design, the reach from there is what they teach")
+                   help="in episodes collected with --stance-noise (without --restep), train no base motion ("
+                        + ", ".join(BASE_MOTION) + "): their stops are off by design, the reach from there is "
+                        "what they teach")
     p.add_argument("--no-augment", action="store_true",
                    help="train without image augmentation (random shift, brightness, contrast)")
     p.add_argument("--image-dropout", type=t.probability, default=0.0, metavar="P",

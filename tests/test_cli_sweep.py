@@ -88,6 +88,7 @@ CASES = [
     (["eval", "--policy", "flow:{root}/ck_vision", "--blind", "--execute", "8", *EVAL[1:]],
      ["blind", "ck_vision", "vision model"]),
     ([*COLLECT, "--stance-noise", "0.04", "--takeover", "flow:{root}/ck_vision"], ["stance noise", "takeover"]),
+    ([*COLLECT, "--restep"], ["restep", "stance noise"]),
     # --- regenerate
     (["regenerate", "{root}/nowhere", "--out", "{root}/x"], ["nowhere", "not a dataset folder"]),
     (["regenerate", "{root}/dataset"], ["--out"]),

@@ -202,13 +202,14 @@ def test_skip_noisy_stops_masks_base_motion_of_stance_noise_episodes(tmp_path):
 
     names = list(BASE_MOTION) + ["pelvis_height"]
     w = writer(tmp_path / "noisy", action_names=names)
-    for ep, stance_noise in enumerate((0.0, 0.12)):
-        e = episode(ep, 6) | {"action": np.zeros((6, len(names))), "info": {"stance_noise": stance_noise}}
+    infos = ({"stance_noise": 0.0}, {"stance_noise": 0.12}, {"stance_noise": 0.12, "restep": True})
+    for ep, info in enumerate(infos):
+        e = episode(ep, 6) | {"action": np.zeros((6, len(names))), "info": info}
         w.add_episode(e.pop("frames"), e.pop("state"), e.pop("action"), e.pop("instruction"), **e)
     ds = DemoDataset(tmp_path / "noisy", horizon=3)
     assert _skip_noisy_stops(ds) == [1]
     assert ds[6]["channel_mask"].tolist() == [False] * 4 + [True]      # episode 1: only the squat trains
-    assert ds[0]["channel_mask"].all()
+    assert ds[0]["channel_mask"].all() and ds[12]["channel_mask"].all()   # a restep's step on is taught
     clean = writer(tmp_path / "clean")
     add(clean, 0, 4)
     with pytest.raises(ValueError, match="stance-noise"):

@@ -80,3 +80,19 @@ def test_stance_noise_moves_each_stance_by_its_recorded_offset_and_the_expert_st
     expected = np.array(clean_goal[:2]) - [c * fwd - sn * lat, sn * fwd + c * lat]
     np.testing.assert_allclose(goals[0][:2], expected, atol=2e-3)  # goals are rounded to the mm
     assert np.hypot(fwd, lat) > 1e-3
+
+
+def test_restep_stops_at_the_offset_stance_then_steps_to_the_right_one():
+    s = rollout_worker(RolloutConfig("basket_transfer", 0, stance_noise=0.1, restep=True,
+                                     duration=FIRST_MILESTONE_BY["basket_transfer"] + 4.0))
+    assert not s["fell"] and s["milestones"][0], s
+    events = [(what, d) for _, what, d in s["expert_events"]]
+    whats = [what for what, _ in events]
+    first = whats.index("restep")
+    assert whats[first - 2:first + 2] == ["walk_to", "stance", "restep", "walk_to"], whats
+    clean = rollout_worker(RolloutConfig("basket_transfer", 0, duration=4.0))
+    clean_goal = next(d["goal"] for _, what, d in clean["expert_events"] if what == "walk_to")
+    np.testing.assert_allclose(events[first + 1][1]["goal"], clean_goal, atol=2e-3)   # on to the unmoved stance
+    assert np.hypot(*events[first - 1][1]["error"]) < 0.05      # the offset stance was reached first
+    with pytest.raises(ValueError, match="stance_noise"):
+        ScriptedExpert(restep=True)

@@ -54,13 +54,19 @@ class ScriptedExpert(TaskPolicy):
     `stance_noise` (m): every stance is moved by a seeded offset, uniform in +-stance_noise
     along and across the heading, and the reach makes up for it: demonstrations in which the
     grasp, relative to the pelvis, varies with where the item is seen (without it the expert
-    stops within 3 cm of one stance, and the grasp pose is nearly the same in every episode)."""
+    stops within 3 cm of one stance, and the grasp pose is nearly the same in every episode).
+    With `restep` the reach does not make up for it: the expert stops at the offset stance, then
+    steps to the right one, as a policy that stopped off should (demonstrations of the correction)."""
 
-    def __init__(self, noise: float = 0.0, seed: int = 0, resume: int | None = None, stance_noise: float = 0.0):
+    def __init__(self, noise: float = 0.0, seed: int = 0, resume: int | None = None, stance_noise: float = 0.0,
+                 restep: bool = False):
+        if restep and not stance_noise:
+            raise ValueError("restep corrects a stance moved by stance_noise: give stance_noise > 0")
         self.noise = float(noise)
         self.seed = seed
         self.resume = resume
         self.stance_noise = float(stance_noise)
+        self.restep = bool(restep)
 
     # -- TaskPolicy
     def reset(self, inst: TaskInstance, layout: CommandLayout, robot) -> None:
@@ -356,18 +362,27 @@ class ScriptedExpert(TaskPolicy):
         yield from self.wait(settle)
 
     # -- composite skills
-    def stance_for(self, p_W: np.ndarray, yaw: float, lateral: float = 0.0) -> tuple[float, float, float]:
-        """Pelvis pose that puts p_W at the reach distance ahead and `lateral` to the left (each
-        moved by up to `stance_noise`)."""
+    def stance_for(self, p_W: np.ndarray, yaw: float, lateral: float = 0.0,
+                   offset: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float, float]:
+        """Pelvis pose that puts p_W at the reach distance ahead and `lateral` to the left, moved
+        by `offset` (forward, left)."""
         c, s = np.cos(yaw), np.sin(yaw)
-        forward = REACH_FORWARD
-        if self.stance_noise > 0:
-            d_forward, d_lateral = self.stance_rng.uniform(-self.stance_noise, self.stance_noise, 2)
-            forward, lateral = forward + d_forward, lateral + d_lateral
-            self.note("stance_offset", forward=round(float(d_forward), 3), lateral=round(float(d_lateral), 3))
+        forward, lateral = REACH_FORWARD + offset[0], lateral + offset[1]
         off = np.array([c * forward - s * lateral, s * forward + c * lateral])
         x, y = np.asarray(p_W)[:2] - off
         return float(x), float(y), float(yaw)
+
+    def walk_to_stance(self, p_W: np.ndarray, yaw: float, lateral: float = 0.0):
+        """Walk to the stance for p_W (:meth:`stance_for`), moved by up to `stance_noise`; with
+        `restep`, then on to the unmoved one."""
+        offset = (0.0, 0.0)
+        if self.stance_noise > 0:
+            offset = tuple(float(v) for v in self.stance_rng.uniform(-self.stance_noise, self.stance_noise, 2))
+            self.note("stance_offset", forward=round(offset[0], 3), lateral=round(offset[1], 3))
+        yield from self.walk_to(*self.stance_for(p_W, yaw, lateral, offset))
+        if self.restep:
+            self.note("restep")
+            yield from self.walk_to(*self.stance_for(p_W, yaw, lateral))
 
     def grasp_pitch(self, p_W: np.ndarray) -> float:
         """How far the fingers tilt down for a grasp at p_W: 45 deg at table height, flatter for
@@ -435,7 +450,7 @@ def _transfer_pick(ex: ScriptedExpert, inst: TaskInstance, sides):
     yaw0 = _approach_yaw(inst, "table_a")
     p_item = ex.obj(item).translation()
     ex.look_at(item)
-    yield from ex.walk_to(*ex.stance_for(p_item, yaw0, _lateral(sides)))
+    yield from ex.walk_to_stance(p_item, yaw0, _lateral(sides))
     yield from ex.pick(item, sides)
 
 
@@ -450,7 +465,7 @@ def _transfer_place(ex: ScriptedExpert, inst: TaskInstance, sides):
     back = ex.xy - 0.25 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
     yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
     ex.look_at(p_place)
-    yield from ex.walk_to(*ex.stance_for(p_place, yaw1, lateral))
+    yield from ex.walk_to_stance(p_place, yaw1, lateral)
     # Put it down: the grasp points go to where they are in the item's frame above the place.
     goals = {}
     for s in sides:
@@ -480,7 +495,7 @@ def _toy_pick(ex: ScriptedExpert, inst: TaskInstance):
     yaw0 = _approach_yaw(inst, "low_table")
     p = ex.obj(item).translation()
     ex.look_at(item)
-    yield from ex.walk_to(*ex.stance_for(p, yaw0, -HAND_LATERAL))
+    yield from ex.walk_to_stance(p, yaw0, -HAND_LATERAL)
     yield from ex.posture(squat=-0.12, pitch=0.35, settle=2.5)
     yield from ex.pick(item, ("right",), lift=0.12)
 
@@ -494,7 +509,7 @@ def _toy_place(ex: ScriptedExpert, inst: TaskInstance):
     rim = inst.models[box].inside["rim"]
     p_drop = X_WB @ np.array([0.0, 0.0, rim + 0.12])
     ex.look_at(p_drop)
-    yield from ex.walk_to(*ex.stance_for(p_drop, _approach_yaw(inst, box), -HAND_LATERAL + 0.0))
+    yield from ex.walk_to_stance(p_drop, _approach_yaw(inst, box), -HAND_LATERAL + 0.0)
     yield from ex.move_hands({"right": p_drop}, speed=0.1)
     yield from ex.release(("right",))
     yield from ex.arms_home(("right",))
@@ -506,7 +521,7 @@ def table_tidy(ex: ScriptedExpert, inst: TaskInstance):
     X_WT = inst.poses[tray]
     rim = inst.models[tray].inside["rim"]
     ex.look_at("cup")
-    yield from ex.walk_to(*ex.stance_for(X_WT.translation(), yaw0))
+    yield from ex.walk_to_stance(X_WT.translation(), yaw0)
     for item, side in (("cup", "left"), ("block", "right")):
         ex.look_at(item)
         yield from ex.pick(item, (side,), lift=0.10)
@@ -523,7 +538,7 @@ def ball_tossing(ex: ScriptedExpert, inst: TaskInstance):
     yaw0 = _approach_yaw(inst, "table")
     p = ex.obj(item).translation()
     ex.look_at(item)
-    yield from ex.walk_to(*ex.stance_for(p, yaw0, -HAND_LATERAL))
+    yield from ex.walk_to_stance(p, yaw0, -HAND_LATERAL)
     yield from ex.pick(item, ("right",), lift=0.12)
     back = ex.xy - 0.25 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
     yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
@@ -563,7 +578,7 @@ def _washer_stance(ex: ScriptedExpert, inst: TaskInstance, washer: str, p_W: np.
     opening at `height` (from over the lid: the ready hands reach beyond the washer's front),
     then squat and bend with the hand held there."""
     ex.look_at(p_W)
-    yield from ex.walk_to(*ex.stance_for(p_W, _approach_yaw(inst, washer), -HAND_LATERAL))
+    yield from ex.walk_to_stance(p_W, _approach_yaw(inst, washer), -HAND_LATERAL)
     front = _in_front(ex, p_W, 0.30)
     front[2] = height
     above = front.copy()
@@ -586,7 +601,7 @@ def laundry_loading(ex: ScriptedExpert, inst: TaskInstance):
     grab = len(links) // 2 - 1                      # a middle link: the rest hangs either side
     p = links[grab].translation()
     ex.look_at(p)
-    yield from ex.walk_to(*ex.stance_for(p, yaw0, -HAND_LATERAL))
+    yield from ex.walk_to_stance(p, yaw0, -HAND_LATERAL)
     p = ex.obs.scene.objects[item][grab].translation()
     yield from ex.pick_point(p, "right", lift=0.20)
     back = ex.xy - 0.30 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
@@ -620,7 +635,7 @@ def clothes_retrieval(ex: ScriptedExpert, inst: TaskInstance):
     X_WB = inst.poses[basket]
     p_drop = X_WB @ np.array([0.0, 0.0, inst.models[basket].inside["rim"] + 0.20])
     ex.look_at(p_drop)
-    yield from ex.walk_to(*ex.stance_for(p_drop, _approach_yaw(inst, "basket_stand"), -HAND_LATERAL))
+    yield from ex.walk_to_stance(p_drop, _approach_yaw(inst, "basket_stand"), -HAND_LATERAL)
     yield from ex.move_hands({"right": p_drop}, speed=0.1)
     yield from ex.release(("right",))
     yield from ex.arms_home(("right",))

@@ -18,14 +18,14 @@ def check_steer(policy: str, steer: str | None) -> None:
 
 def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none",
                 steer: str | None = None, execute: int = 40, samples: int = 1, coherent: int = 0,
-                stance_noise: float = 0.0, blind: bool = False):
-    """Policy by name: `scripted` (the privileged expert; `noise` and `stance_noise` are its)
+                stance_noise: float = 0.0, blind: bool = False, restep: bool = False):
+    """Policy by name: `scripted` (the privileged expert; `noise`, `stance_noise` and `restep` are its)
     or `KIND:RUN` (a trained checkpoint folder; the kind is checked against the checkpoint's
     model), optionally steered by the agent of a `haf-drake steer` run; `blind`: a VLA sees a grey
     image instead of its camera's (for oracle-perception checkpoints)."""
     check_steer(name, steer)
-    if stance_noise and name != "scripted":
-        raise ValueError(f"stance noise is a setting of the scripted expert, not of {name!r}")
+    if (stance_noise or restep) and name != "scripted":
+        raise ValueError(f"stance noise and restep are settings of the scripted expert, not of {name!r}")
     if blind and not name.startswith(("flow:", "haf:")):
         raise ValueError(f"blind is a setting of a flow or HAF VLA (an oracle-perception one), not of {name!r}")
     if blind and steer is not None:
@@ -33,7 +33,7 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
     if name == "scripted":
         from .experts import ScriptedExpert
 
-        return ScriptedExpert(noise=noise, seed=seed, stance_noise=stance_noise)
+        return ScriptedExpert(noise=noise, seed=seed, stance_noise=stance_noise, restep=restep)
     kind, sep, run = name.partition(":")
     if sep and kind in ("haf", "flow", "act") and run:
         from policies.runtime import check_samples

@@ -66,8 +66,9 @@ def _attempted(out: Path, kept: set[int]) -> dict[int, dict]:
 def _attempt_row(r: dict, takeover: str | None, samples: int) -> dict:
     """The attempts-log row of a rollout result (less `kept`)."""
     row = {k: r[k] for k in ("seed", "score", "milestones", "fell", "duration_s", "wall_time_s")}
-    if r.get("stance_noise"):
-        row["stance_noise"] = r["stance_noise"]
+    for key in ("stance_noise", "restep"):
+        if r.get(key):
+            row[key] = r[key]
     if takeover is not None:
         row.update(takeover=takeover, samples=samples, **{k: r[k] for k in TAKEOVER_KEYS})
     return row
@@ -80,14 +81,15 @@ def _add_episode(writer, r: dict, ok: bool, takeover: str | None, samples: int) 
                        score=r["score"], milestones=r["milestones"], success=ok, fell=r["fell"], ood=r["ood"],
                        extras={"observation.privileged.object_poses": rec["object_poses"], ORACLE_KEY: rec["oracle"]},
                        info={k: r[k] for k in ("milestone_times_s", "duration_s", "noise")}
-                       | ({"stance_noise": r["stance_noise"]} if r.get("stance_noise") else {})
+                       | {k: r[k] for k in ("stance_noise", "restep") if r.get(k)}
                        | ({} if takeover is None else
                           {"takeover": takeover, "samples": samples,
                            **{k: r[k] for k in TAKEOVER_KEYS if k != "taken_over"}}))
 
 
 def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", noise: float = 0.0,
-            stance_noise: float = 0.0, keep_failed: bool = False, workers: int = 1, backend: str = "serial",
+            stance_noise: float = 0.0, restep: bool = False, keep_failed: bool = False, workers: int = 1,
+            backend: str = "serial",
             ray_address: str | None = None, max_attempts_factor: float = 2.0, first_seed: int = 0,
             duration: float | None = None, progress: bool = True, qp_solver: str = "osqp",
             allow_eval_seeds: bool = False, takeover: str | None = None,
@@ -99,8 +101,8 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     `takeover` (a policy name): expert takeover (:mod:`haf_drake.agents.takeover`): that policy drives until a
     seeded switch time in `switch_window`, the expert finishes; only its segment is kept, and
     only when the whole task succeeds; `samples`: flow samples averaged into each of its chunks
-    (as `eval --samples`); `stance_noise` (m): the expert's stance offsets (see
-    :class:`~haf_drake.agents.experts.ScriptedExpert`)."""
+    (as `eval --samples`); `stance_noise` (m): the expert's stance offsets, and `restep` its step
+    on from there to the unmoved stance (see :class:`~haf_drake.agents.experts.ScriptedExpert`)."""
     from ..agents.takeover import DEFAULT_WINDOW, switch_time
     from ..tasks.specs import load_task
 
@@ -108,8 +110,10 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     window = tuple(switch_window or DEFAULT_WINDOW)
     if takeover is None and samples != 1:
         raise ValueError("samples is a setting of the --takeover policy: collect without one runs the expert")
-    if takeover is not None and stance_noise:
-        raise ValueError("stance noise is a setting of the expert's own demonstrations, not of a takeover")
+    if takeover is not None and (stance_noise or restep):
+        raise ValueError("stance noise and restep are settings of the expert's own demonstrations, not of a takeover")
+    if restep and not stance_noise:
+        raise ValueError("restep corrects a stance moved by stance noise: give stance_noise > 0")
     if takeover is not None:
         make_policy(takeover, 0, samples=samples)      # an unknown policy or missing run: refused now
         switch_time(0, window)                         # a bad window: refused now
@@ -119,7 +123,7 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     kept = set(writer.finished_seeds())
     attempted = _attempted(out, kept)
     for key, value in (("takeover", takeover), ("samples", samples if takeover else None),
-                       ("stance_noise", stance_noise or None)):
+                       ("stance_noise", stance_noise or None), ("restep", restep or None)):
         others = {r.get(key, 1 if key == "samples" and r.get("takeover") else None)
                   for r in attempted.values()} - {value}
         if others:
@@ -144,7 +148,8 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
 
     todo = iter(s for s in seeds if s not in attempted and s not in kept)
     while len(kept) < episodes:
-        batch = [RolloutConfig(task, seed, noise=noise, stance_noise=stance_noise, robot=robot, record=True,
+        batch = [RolloutConfig(task, seed, noise=noise, stance_noise=stance_noise, restep=restep, robot=robot,
+                               record=True,
                                duration=duration,
                                qp_solver=qp_solver, policy=takeover or "scripted", samples=samples,
                                takeover_at=None if takeover is None else switch_time(seed, window))
@@ -193,7 +198,8 @@ def regenerate(src: str | Path, out: str | Path, *, workers: int = 1, backend: s
         takeover, samples = extra.get("takeover"), int(extra.get("samples", 1))
         cut = float(extra["duration_s"])            # a kept failure ran to its limit; a success ends itself
         configs.append(RolloutConfig(task, seed, noise=float(extra.get("noise") or 0.0),
-                                     stance_noise=float(extra.get("stance_noise") or 0.0), robot=robot, record=True,
+                                     stance_noise=float(extra.get("stance_noise") or 0.0),
+                                     restep=bool(extra.get("restep")), robot=robot, record=True,
                                      duration=max(limit, cut + 10.0) if e["success"] else cut, qp_solver=qp_solver,
                                      policy=takeover or "scripted", samples=samples,
                                      takeover_at=None if takeover is None else float(extra["switch_t"])))

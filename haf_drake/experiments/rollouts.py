@@ -21,6 +21,7 @@ class RolloutConfig:
     policy: str = "scripted"
     noise: float = 0.0
     stance_noise: float = 0.0           # the scripted expert's stance offsets (m)
+    restep: bool = False                # ... then a step on to the unmoved stance
     robot: str = "talos"
     record: bool = False
     duration: float | None = None
@@ -41,7 +42,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
 
     if cfg.takeover_at is None:
         policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute, cfg.samples,
-                             cfg.coherent, cfg.stance_noise, cfg.blind)
+                             cfg.coherent, cfg.stance_noise, cfg.blind, cfg.restep)
     else:
         from ..agents.takeover import TakeoverPolicy
 
@@ -51,6 +52,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
                               duration=cfg.duration, record_html=cfg.record_html, qp_solver=cfg.qp_solver)
     out = dict(result.summary.to_json(), policy=cfg.policy, noise=cfg.noise, stance_noise=cfg.stance_noise,
+               restep=cfg.restep,
                steer=cfg.steer, latency=cfg.latency,
                qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples, coherent=cfg.coherent,
                blind=cfg.blind, time_limit_s=cfg.duration)
