@@ -437,8 +437,10 @@ def _added_state_features(base: dict[str, int], given: dict[str, int]) -> dict[s
     return dict(list(given.items())[len(base):])
 
 
-def _training_data(data: list[str], spec, horizon: int, cache_gb: float | None, oracle: bool, arm_space: str):
-    """The demonstration datasets as a model of that kind reads them, and the HandSpace of a
+def _training_data(data: list[str], spec, horizon: int, cache_gb: float | None, oracle: bool, arm_space: str,
+                   aux_oracle: bool = False):
+    """The demonstration datasets as a model of that kind reads them (with the oracle numbers
+    as each item's training-only "aux" target if `aux_oracle`), and the HandSpace of a
     hand-space model (else None). The decoded-video cache holds the whole data unless
     `cache_gb` bounds it (below the data's size, random batches re-decode whole episodes)."""
     from policies.demo_dataset import DemoDataset
@@ -453,7 +455,8 @@ def _training_data(data: list[str], spec, horizon: int, cache_gb: float | None, 
         hands = HandSpace(controller_model(spec))
     ds = DemoDataset(data, horizon=horizon, cache_bytes=int((cache_gb or 0) * 2**30),
                      state_features=("observation.state", ORACLE_KEY) if oracle else ("observation.state",),
-                     action_map=hands.to_hand if hands else None, action_names=hands.names if hands else None)
+                     action_map=hands.to_hand if hands else None, action_names=hands.names if hands else None,
+                     aux_features=(ORACLE_KEY,) if aux_oracle else ())
     if len(ds.recorded_action_names) != len(spec.channels):
         raise ValueError(f"the datasets hold {len(ds.recorded_action_names)}-dimensional actions, robot "
                          f"{spec.name!r} has {len(spec.channels)} command channels")
@@ -466,6 +469,7 @@ def _training_data(data: list[str], spec, horizon: int, cache_gb: float | None, 
     return ds, hands
 
 
+AUX_MIN_SPREAD = 0.02       # m: the least spread the perception head's oracle targets are standardized by
 BASE_MOTION = ("vx", "vy", "yaw_rate", "walk")    # the move channels that decide where the robot stops
 
 
@@ -479,6 +483,23 @@ def _skip_noisy_stops(ds) -> list[int]:
     ds.skip_channels(noisy, BASE_MOTION)
     print(f"--skip-noisy-stops: no base motion trained in {len(noisy)} of {len(ds.episodes)} episodes", file=sys.stderr)
     return noisy
+
+
+def _focus_weights(args, ds, spec, hands, noisy_stops):
+    """The items' sampling weights of --grasp-focus and --stop-focus (the larger where both
+    weight an item), or None for uniform draws."""
+    import numpy as np
+
+    from .experiments.focus import grasp_focus_weights, stop_focus_weights
+
+    weights = []
+    if args.grasp_focus != 1.0:
+        weights.append(grasp_focus_weights(ds, spec, args.grasp_focus, hand_space=hands))
+    if args.stop_focus != 1.0:
+        weights.append(stop_focus_weights(ds, args.stop_focus, skip=noisy_stops))
+        print(f"--stop-focus: {np.mean(weights[-1] != 1.0):.1%} of the items drawn {args.stop_focus:g} times as often",
+              file=sys.stderr)
+    return np.maximum.reduce(weights) if weights else None
 
 
 def cmd_probe(args) -> int:
@@ -552,12 +573,17 @@ def cmd_train(args) -> int:
         if ckpt.arm_space(meta) != args.arm_space:
             raise ValueError(f"--init {args.init} has arm space {ckpt.arm_space(meta)!r}, not --arm-space "
                              f"{args.arm_space}")
-    ds, hands = _training_data(args.data, spec, args.horizon, args.cache_gb, args.oracle, args.arm_space)
+    if args.aux_oracle and (args.oracle or args.policy != "flow"):
+        raise ValueError("--aux-oracle trains a single-stage vision model (--policy flow, without --oracle) "
+                         "to see what the oracle numbers say")
+    ds, hands = _training_data(args.data, spec, args.horizon, args.cache_gb, args.oracle, args.arm_space,
+                               aux_oracle=bool(args.aux_oracle))
     noisy_stops = _skip_noisy_stops(ds) if args.skip_noisy_stops else []
     layout = ActionLayout(hands.group_slices() if hands else spec.group_slices())
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
                       warmup_steps=min(100, max(1, args.steps // 10)), val_episodes=args.val_episodes,
-                      augment=not args.no_augment, grasp_focus=args.grasp_focus, image_dropout=args.image_dropout,
+                      augment=not args.no_augment, grasp_focus=args.grasp_focus, stop_focus=args.stop_focus,
+                      image_dropout=args.image_dropout,
                       val_every=max(1, min(200, args.steps // 5)), checkpoint_every=max(1, min(500, args.steps // 2)))
     # Validation holds out whole episodes; the statistics come from the training episodes only.
     train_ds, val_ds = split_dataset(ds, cfg.val_fraction, cfg.seed, cfg.val_episodes)
@@ -582,6 +608,14 @@ def cmd_train(args) -> int:
         sizes = {} if args.image_size is None else {"image_size": args.image_size}
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
                              language=args.language, **sizes)
+    if args.aux_oracle:
+        import numpy as np
+
+        from policies.factory import with_aux_head
+
+        aux = ds.aux_values(train_ds.indices)
+        model = with_aux_head(model, aux.mean(0), np.maximum(aux.std(0), AUX_MIN_SPREAD), args.aux_oracle,
+                              seed=args.seed)
     model.state_features = ds.state_features
     model.arm_space = args.arm_space
     model.channel_names = {"state": ds.state_names, "actions": ds.action_names}
@@ -593,11 +627,7 @@ def cmd_train(args) -> int:
                               hand_space=hands)
     if hasattr(model, "stage_loss"):
         model.stage_loss = args.haf_stage_loss
-    weights = None
-    if args.grasp_focus != 1.0:
-        from .experiments.open_loop import grasp_focus_weights
-
-        weights = grasp_focus_weights(ds, spec, args.grasp_focus, hand_space=hands)
+    weights = _focus_weights(args, ds, spec, hands, noisy_stops)
     summary = train(model, train_ds, cfg, args.out, resume=not args.restart, normalizer=normalizer,
                     val_dataset=val_ds, probe=probe, patience=args.patience, item_weights=weights)
     curve = summary.get("history", [])
@@ -608,6 +638,7 @@ def cmd_train(args) -> int:
                                for e in held]
     summary["state_features"] = ds.state_features
     summary["oracle_perception"] = bool(args.oracle)
+    summary["aux_oracle_weight"] = args.aux_oracle
     summary["noisy_stop_episodes_without_base_motion"] = len(noisy_stops)
     summary["arm_space"] = args.arm_space
     summary["normalizer_from"] = args.init if args.init and not args.renormalize else "training episodes"
@@ -735,12 +766,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grasp-focus", type=t.positive, default=1.0, metavar="W",
                    help="draw the decisions of the 3 s before and 0.25 s after each gripper switch (the "
                         "reach, close and release, about 1/6 of the frames) W times as often; default: 1")
+    p.add_argument("--stop-focus", type=t.positive, default=1.0, metavar="W",
+                   help="draw the decisions of the 3 s before and 0.25 s after each stop of the walk (the end of "
+                        "the approach) W times as often, in the episodes whose base motion is trained; with "
+                        "--grasp-focus, an item both weight gets the larger weight; default: 1")
     p.add_argument("--skip-noisy-stops", action="store_true",
                    help="in episodes collected with --stance-noise (without --restep), train no base motion ("
                         + ", ".join(BASE_MOTION) + "): their stops are off by design, the reach from there is "
                         "what they teach")
     p.add_argument("--no-augment", action="store_true",
                    help="train without image augmentation (random shift, brightness, contrast)")
+    p.add_argument("--aux-oracle", type=t.positive, metavar="W",
+                   help="vision models: a training-only perception head predicts the oracle numbers (the target "
+                        "item's grasp point and its goal, in the pelvis heading frame) from the pooled prefix, its "
+                        "standardized squared error added to the loss times W; the policy never reads them")
     p.add_argument("--image-dropout", type=t.probability, default=0.0, metavar="P",
                    help="replace each training image by a grey one with probability P, so that an --oracle "
                         "model must read its oracle numbers (one trained from a vision base ignores them); "

@@ -16,6 +16,7 @@ from torch import nn
 
 from .backbone import ImageEncoder, Obs, as_batch_obs
 from .configs import ACTConfig
+from .flow import loss_masks, masked_mean
 from .language import TextEncoder
 from .layout import ActionLayout
 from .policy_base import ChunkPolicyMixin
@@ -76,9 +77,9 @@ class ACTPolicy(ChunkPolicyMixin, nn.Module):
         obs = as_batch_obs(batch, self.device)
         actions = batch["actions"].to(self.device, torch.float32)
         b, h, _ = actions.shape
-        step_mask = batch.get("action_mask")
-        step_mask = (torch.ones(b, h, dtype=torch.bool) if step_mask is None
-                     else step_mask).to(self.device)
+        step_mask, channel_mask = loss_masks(batch, self.device)
+        if step_mask is None:
+            step_mask = torch.ones(b, h, dtype=torch.bool, device=self.device)
         seq = torch.cat([self.cls.expand(b, -1, -1),
                          self.state_proj(obs["state"]).unsqueeze(1),
                          self.action_proj(actions)], 1) + self.posterior_pos[: 2 + h]
@@ -88,11 +89,7 @@ class ACTPolicy(ChunkPolicyMixin, nn.Module):
         eps = torch.randn(mu.shape, generator=generator).to(mu)
         z = mu + eps * (0.5 * logvar).exp()
         pred = self._decode(obs, z)
-        w = step_mask.to(pred.dtype).unsqueeze(-1).expand_as(pred)
-        channel_mask = batch.get("channel_mask")
-        if channel_mask is not None:
-            w = w * torch.as_tensor(channel_mask).to(pred).unsqueeze(1)
-        l1 = ((pred - actions).abs() * w).sum() / w.sum().clamp_min(1.0)
+        l1 = masked_mean((pred - actions).abs(), step_mask, channel_mask)
         kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(-1).mean()
         loss = l1 + self.config.kl_weight * kl
         return loss, {"loss": float(loss.detach()), "l1": float(l1.detach()),

@@ -60,6 +60,8 @@ class FlowVLAConfig(_ConfigIO):
     beta_a: float = 1.5
     beta_b: float = 1.0
     num_steps: int = 10               # Euler steps per sample (per stage for HAF)
+    aux_dims: int = 0                 # training-only perception head: numbers predicted from the pooled prefix
+    aux_weight: float = 0.0           # its loss weight (the squared error in units of the numbers' spread)
 
     @classmethod
     def tiny(cls, **kw) -> "FlowVLAConfig":

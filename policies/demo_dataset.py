@@ -4,9 +4,10 @@ format and its writer are :mod:`policies.lerobot`.
 Items follow the training contract of :mod:`policies.synthetic` (consumed by
 :mod:`policies.train`): {"image": uint8 (H,W,3), "state": float32 (S,), "instruction": str,
 "actions": float32 (horizon, A), "action_mask": bool (horizon,), "episode_index": int,
-"frame_index": int}, and "channel_mask": bool (A,) once :meth:`DemoDataset.skip_channels` has
-taken channels of some episodes out of training. The chunk starts at the item's frame; past the
-episode end it repeats the last action and the mask is False (as LeRobot pads).
+"frame_index": int}, "channel_mask": bool (A,) once :meth:`DemoDataset.skip_channels` has taken
+channels of some episodes out of training, and "aux": float32 (X,) with `aux_features`. The
+chunk starts at the item's frame; past the episode end it repeats the last action and the mask
+is False (as LeRobot pads).
 
 State, action and task columns of every episode are loaded at construction; each episode's
 video is decoded whole on first use and kept in an LRU cache bounded by ``cache_bytes``.
@@ -140,17 +141,20 @@ class DemoDataset(Dataset):
             ``observation.privileged.oracle``).
         action_map, action_names: relabel each episode's actions (T, A) -> (T, A') at load, e.g.
             into hand space (``controllers.hand_space``), with the new channels' names.
+        aux_features: float vector features concatenated into each item's "aux", a training-only
+            target the model does not read (e.g. the oracle numbers a vision model's perception
+            head learns to predict).
     """
 
     def __init__(self, roots: str | Path | Iterable[str | Path], horizon: int = 100, *,
                  image_key: str = "observation.images.head", cache_frames: bool = True,
                  cache_bytes: int = 512 * 2**20, state_features: Sequence[str] = (STATE_KEY,),
                  action_map: Callable[[np.ndarray], np.ndarray] | None = None,
-                 action_names: Sequence[str] | None = None):
+                 action_names: Sequence[str] | None = None, aux_features: Sequence[str] = ()):
         paths = [roots] if isinstance(roots, (str, Path)) else list(roots)
         if not paths:
             raise ValueError("DemoDataset needs at least one root")
-        self.state_keys = list(state_features)
+        self.state_keys, self.aux_keys = list(state_features), list(aux_features)
         if not self.state_keys or self.state_keys[0] != STATE_KEY:
             raise ValueError(f"state_features must start with {STATE_KEY!r}, got {self.state_keys}")
         if (action_map is None) != (action_names is None):
@@ -180,10 +184,11 @@ class DemoDataset(Dataset):
                          "image shape": r.info["features"].get(self.image_key, {}).get("shape")}
         for root in self._roots:
             feats = root.info["features"]
-            missing = [k for k in self.state_keys if k not in feats or feats[k]["dtype"] != "float32"]
-            if missing:
-                raise ValueError(f"{root.path} has no float feature {missing[0]!r} (state_features); "
-                                 f"recollect it with this code's `haf-drake collect`")
+            for role, keys in (("state_features", self.state_keys), ("aux_features", self.aux_keys)):
+                missing = [k for k in keys if k not in feats or feats[k]["dtype"] != "float32"]
+                if missing:
+                    raise ValueError(f"{root.path} has no float feature {missing[0]!r} ({role}); "
+                                     f"recollect it with this code's `haf-drake collect`")
         key = lambda r: {**key0(r), "state features": [r.info["features"][k]["names"]  # noqa: E731
                                                           for k in self.state_keys]}
         ref = key(first)
@@ -195,15 +200,17 @@ class DemoDataset(Dataset):
 
     def _load_episode(self, root_index: int, row: dict) -> dict:
         root = self._roots[root_index]
-        t = root.table(row, [*self.state_keys, ACTION_KEY, "task_index", "frame_index"])
+        keys = [*self.state_keys, *(k for k in self.aux_keys if k not in self.state_keys)]
+        t = root.table(row, [*keys, ACTION_KEY, "task_index", "frame_index"])
         state = np.concatenate([_vector(t, k) for k in self.state_keys], axis=1)
+        aux = np.concatenate([_vector(t, k) for k in self.aux_keys], axis=1) if self.aux_keys else None
         action = _vector(t, ACTION_KEY)
         if self.action_map is not None:
             action = np.asarray(self.action_map(action), np.float32)
             if action.shape[1] != len(self._action_names):
                 raise ValueError(f"action_map gives {action.shape[1]} channels, action_names "
                                  f"has {len(self._action_names)}")
-        return {"root": root_index, "row": row, "state": state,
+        return {"root": root_index, "row": row, "state": state, "aux": aux,
                 "action": action, "task_index": t.column("task_index").to_numpy()}
 
     # -- properties
@@ -291,6 +298,12 @@ class DemoDataset(Dataset):
         idx = np.arange(t, t + self.horizon)
         return action[np.minimum(idx, len(action) - 1)], idx < len(action)
 
+    def aux_values(self, items: Iterable[int]) -> np.ndarray:
+        """The "aux" of the given items (N, X), read without decoding any video."""
+        if not self.aux_keys:
+            raise ValueError("this dataset was opened without aux_features")
+        return np.stack([self._eps[ep]["aux"][t] for ep, t in map(self._locate, map(int, items))])
+
     def skip_channels(self, episodes: Iterable[int], channels: Sequence[str]) -> None:
         """Take the action `channels` (names of :attr:`action_names`) of `episodes` (indices
         into :attr:`episodes`) out of training: from now on every item carries a
@@ -313,6 +326,8 @@ class DemoDataset(Dataset):
                 "instruction": self._roots[e["root"]].tasks[int(e["task_index"][t])],
                 "actions": actions, "action_mask": mask,
                 "episode_index": int(e["row"]["episode_index"]), "frame_index": t}
+        if e["aux"] is not None:
+            item["aux"] = e["aux"][t].copy()
         if self._channel_masks:
             item["channel_mask"] = self._channel_masks.get(ep, np.ones(len(self.action_names), bool)).copy()
         return item

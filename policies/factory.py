@@ -83,6 +83,35 @@ def with_extra_state(flow_model: nn.Module, extra_dims: int, seed: int = 0) -> n
     return flow_model
 
 
+def with_aux_head(flow_model: nn.Module, mean, std, weight: float, seed: int = 0) -> nn.Module:
+    """The same single-stage flow VLA with a training-only perception head (`flow_vla.AuxHead`)
+    that predicts len(mean) numbers from its pooled prefix, standardized by `mean` and `std`,
+    its squared error added to the loss times `weight`. A model that has one keeps it (its
+    weights and standardization) and takes the new weight."""
+    from .flow_vla import AuxHead
+
+    if getattr(flow_model, "kind", None) != "flow":
+        raise ValueError(f"a perception head needs a single-stage flow model, got "
+                         f"{getattr(flow_model, 'kind', None)!r}")
+    mean, std = torch.as_tensor(mean, dtype=torch.float32), torch.as_tensor(std, dtype=torch.float32)
+    if mean.shape != std.shape or mean.dim() != 1 or not len(mean) or not bool((std > 0).all()):
+        raise ValueError("the perception head needs one mean and one positive spread per number")
+    if weight <= 0:
+        raise ValueError(f"the perception head's loss weight must be positive, got {weight}")
+    cfg = flow_model.config
+    if flow_model.aux_head is not None:
+        if cfg.aux_dims != len(mean):
+            raise ValueError(f"the model's perception head predicts {cfg.aux_dims} numbers, not {len(mean)}")
+    else:
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            flow_model.aux_head = AuxHead(cfg.width, len(mean)).to(flow_model.device)
+        flow_model.aux_head.mean.copy_(mean)
+        flow_model.aux_head.std.copy_(std)
+    flow_model.config = cfg.replace(aux_dims=len(mean), aux_weight=float(weight))
+    return flow_model
+
+
 def with_image_size(flow_model: nn.Module, image_size: int) -> nn.Module:
     """The same single-stage flow VLA at another input resolution: the conv weights kept, the
     image tokens' position embeddings resampled bicubically to the new token grid (as a ViT is

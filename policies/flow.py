@@ -48,13 +48,11 @@ def flow_targets(actions: torch.Tensor, noise: torch.Tensor, tau: torch.Tensor,
     return x, u
 
 
-def masked_flow_loss(velocity: torch.Tensor, target: torch.Tensor,
-                     step_mask: torch.Tensor | None = None,
-                     channel_mask: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean squared error over valid (non padded) steps and ALL dimensions (eq. 4's 1/(HD)
-    normalisation, restricted to valid steps). step_mask (B,H) bool, True = real step;
-    channel_mask (B,D) bool, False = a dimension this sample does not train."""
-    err = (velocity - target).pow(2)
+def masked_mean(err: torch.Tensor, step_mask: torch.Tensor | None = None,
+                channel_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean of a (B,H,D) per-entry error over the valid steps and trained channels. step_mask
+    (B,H) bool, True = real (non padded) step; channel_mask (B,D) bool, False = a dimension this
+    sample does not train."""
     if step_mask is None and channel_mask is None:
         return err.mean()
     w = torch.ones_like(err)
@@ -63,6 +61,14 @@ def masked_flow_loss(velocity: torch.Tensor, target: torch.Tensor,
     if channel_mask is not None:
         w = w * channel_mask.to(err.dtype).unsqueeze(1)
     return (err * w).sum() / w.sum().clamp_min(1.0)
+
+
+def masked_flow_loss(velocity: torch.Tensor, target: torch.Tensor,
+                     step_mask: torch.Tensor | None = None,
+                     channel_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean squared error over valid steps and ALL trained dimensions (eq. 4's 1/(HD)
+    normalisation, restricted to valid steps); masks as in :func:`masked_mean`."""
+    return masked_mean((velocity - target).pow(2), step_mask, channel_mask)
 
 
 def loss_masks(batch, device) -> tuple[torch.Tensor | None, torch.Tensor | None]:

@@ -32,6 +32,27 @@ from .layout import ActionLayout
 from .policy_base import ChunkPolicyMixin
 
 
+class AuxHead(nn.Module):
+    """A training-only perception head: numbers of the scene (e.g. where the item is, relative to
+    the pelvis) predicted from the pooled prefix features, so that the prefix learns to encode
+    them. Its targets are standardized by the spread (`mean`, `std` buffers) set by whoever
+    adds the head; sampling never runs it."""
+
+    def __init__(self, width: int, dims: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(width, width), nn.GELU(approximate="tanh"), nn.Linear(width, dims))
+        nn.init.zeros_(self.net[-1].weight)      # starts at the mean: no gradient into the prefix at first
+        nn.init.zeros_(self.net[-1].bias)
+        self.register_buffer("mean", torch.zeros(dims))
+        self.register_buffer("std", torch.ones(dims))
+
+    def loss(self, features: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """Mean squared standardized error, and the RMS error in the targets' own units."""
+        err = self.net(features) - (target.float() - self.mean) / self.std
+        rms = float((err.detach() * self.std).pow(2).mean().sqrt())
+        return err.pow(2).mean(), {"aux_loss": float(err.detach().pow(2).mean()), "aux_rms": rms}
+
+
 class FlowVLA(ChunkPolicyMixin, nn.Module):
     """Args:
         cfg: model config.
@@ -51,6 +72,7 @@ class FlowVLA(ChunkPolicyMixin, nn.Module):
         self.expert = ActionExpert(cfg.horizon, layout.dim, cfg.expert_width, bb.depth,
                                    bb.heads, bb.head_dim,
                                    cfg.expert_mlp_ratio or cfg.mlp_ratio)
+        self.aux_head = AuxHead(cfg.width, cfg.aux_dims) if cfg.aux_dims else None
 
     # ------------------------------------------------------------------ core pieces
     def encode_prefix(self, obs: Obs) -> KVCache:
@@ -105,7 +127,11 @@ class FlowVLA(ChunkPolicyMixin, nn.Module):
                               (self.config.beta_a, self.config.beta_b)).to(actions)
         x, u = flow_targets(actions, noise, tau)
         loss = masked_flow_loss(self.expert(x, tau, cache), u, step_mask, channel_mask)
-        return loss, {"loss": float(loss.detach())}
+        info = {}
+        if self.aux_head is not None and batch.get("aux") is not None:
+            aux_loss, info = self.aux_head.loss(cache.features, torch.as_tensor(batch["aux"]).to(self.device))
+            loss = loss + self.config.aux_weight * aux_loss
+        return loss, {"loss": float(loss.detach()), **info}
 
     # ------------------------------------------------------------------ inference
     def _noise(self, batch: int, generator: torch.Generator | None) -> torch.Tensor:

@@ -44,6 +44,7 @@ class TrainConfig:
     augment: bool = True              # random shift, brightness and contrast on training images
     image_dropout: float = 0.0        # fraction of training images replaced by grey (oracle variants)
     grasp_focus: float = 1.0          # recorded: the weight of grasp decisions in the passed item_weights
+    stop_focus: float = 1.0           # recorded: the weight of the decisions before each stop of the walk
     val_every: int = 200
     val_batches: int = 4
     checkpoint_every: int = 500
@@ -156,20 +157,23 @@ class StepBatchSampler(Sampler):
 
 
 @torch.no_grad()
-def validation_loss(model: nn.Module, loader: DataLoader, normalizer: Normalizer,
-                    max_batches: int, seed: int = 1234) -> float:
-    """Mean loss over the first batches with a fixed generator (deterministic)."""
+def validation_metrics(model: nn.Module, loader: DataLoader, normalizer: Normalizer,
+                       max_batches: int, seed: int = 1234) -> dict[str, float]:
+    """Mean loss, and mean of every other figure the loss reports, over the first batches with
+    a fixed generator (deterministic)."""
     was_training = model.training
     model.eval()
     g = torch.Generator().manual_seed(seed)
-    losses = []
+    records = []
     for i, batch in enumerate(loader):
         if i >= max_batches:
             break
-        loss, _ = model.compute_loss(normalizer.normalize_batch(batch), generator=g)
-        losses.append(float(loss))
+        loss, info = model.compute_loss(normalizer.normalize_batch(batch), generator=g)
+        records.append({**info, "loss": float(loss)})
     model.train(was_training)
-    return float(np.mean(losses)) if losses else float("nan")
+    if not records:
+        return {"loss": float("nan")}
+    return {k: float(np.mean([r[k] for r in records])) for k in records[0]}
 
 
 def _writer(out_dir: Path, enabled: bool):
@@ -313,8 +317,9 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
                         writer.add_scalar(f"train/{k}", v, step)
         if val_loader is not None and (step % cfg.val_every == 0 or step == cfg.steps):
             raw = ema.swap(model) if ema is not None else None
-            val_loss = validation_loss(model, val_loader, normalizer, cfg.val_batches)
-            rec = {"step": step, "val_loss": val_loss}
+            val = validation_metrics(model, val_loader, normalizer, cfg.val_batches)
+            val_loss = val.pop("loss")
+            rec = {"step": step, "val_loss": val_loss, **{f"val_{k}": v for k, v in val.items()}}
             if probe is not None:
                 metrics = probe(model, normalizer)
                 rec.update({f"probe/{k}": v for k, v in metrics.items()}, probe_score=metrics["score_m"])

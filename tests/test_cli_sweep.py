@@ -128,6 +128,9 @@ CASES = [
     (["train", "--policy", "flow", "--data", "{root}/ds_five", "--out", "{root}/r"], ["ds_five/meta/info.json"]),
     (["train", "--policy", "flow", "--data", "{root}/a_dir", "--out", "{root}/r"], ["a_dir", "not a LeRobot dataset"]),
     ([*TRAIN, "--init", "{root}/ck_text"], ["ck_text/config.json"]),
+    ([*TRAIN, "--aux-oracle", "0"], ["--aux-oracle", "'0'"]),
+    ([*TRAIN, "--aux-oracle", "0.5", "--oracle"], ["--aux-oracle", "without --oracle"]),
+    (["train", "--policy", "haf", *TRAIN[3:], "--aux-oracle", "0.5"], ["--aux-oracle", "--policy flow"]),
     ([*TRAIN, "--init", "{root}/nowhere"], ["nowhere"]),
     ([*TRAIN, "--json", "{root}/eval.json"], ["eval.json", "haf-drake eval"]),
     # --- export
@@ -346,9 +349,10 @@ def test_force_writes_over_another_kind(root):
 def test_valid_commands_parse_as_before(root):
     parse = build_parser().parse_args
     a = parse(["train", "--policy", "haf", "--data", "d1", "d2", "--out", "runs/x", "--oracle", "--image-size",
-               "128", "--steps", "5", "--lr", "1e-4", "--threads", "1", "--grasp-focus", "4"])
+               "128", "--steps", "5", "--lr", "1e-4", "--threads", "1", "--grasp-focus", "4",
+               "--stop-focus", "3"])
     assert (a.oracle, a.image_size, a.steps, a.lr, a.threads, a.data) == (True, 128, 5, 1e-4, 1, ["d1", "d2"])
-    assert a.grasp_focus == 4.0 and parse(["eval", "--samples", "8"]).samples == 8
+    assert (a.grasp_focus, a.stop_focus) == (4.0, 3.0) and parse(["eval", "--samples", "8"]).samples == 8
     a = parse([*COLLECT, "--takeover", "flow:runs/x", "--switch-window", "4-16", "--noise", "0.04"])
     assert (a.takeover, a.switch_window, a.noise, a.episodes) == ("flow:runs/x", (4.0, 16.0), 0.04, 2)
     a = parse(["eval", "--tasks", "toy_storage,basket_transfer", "--seeds", "100-102,7", "--execute", "20",

@@ -89,6 +89,16 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     assert meta["state_dim"] == 44 and ckpt.state_features(meta)["observation.privileged.oracle"] == 6
     base_state, wide_state = ckpt.load(run).normalizer.stats["state"], ckpt.load(widened).normalizer.stats["state"]
     assert wide_state.dim == 44 and np.array_equal(wide_state.mean[:38], base_state.mean[:38])
+    # A vision model fine-tuned with a perception head that learns the oracle numbers, which it never reads.
+    seeing = tmp_path / "seeing"
+    assert main(["train", "--policy", "flow", "--aux-oracle", "0.5", "--init", str(run), "--data", str(out),
+                 "--out", str(seeing), "--steps", "2", "--batch-size", "4",
+                 "--json", str(tmp_path / "seeing.json")]) == 0
+    meta, seen = ckpt.read_meta(seeing), ckpt.load(seeing).model
+    assert meta["state_dim"] == 38 and (seen.config.aux_dims, seen.config.aux_weight) == (6, 0.5)
+    np.testing.assert_allclose(seen.aux_head.mean.numpy(), oracle.mean(0), atol=0.3)     # its standardization
+    curve = json.loads((tmp_path / "seeing.json").read_text())["curve"]
+    assert any("aux_rms" in h for h in curve) and any("val_aux_rms" in h for h in curve)   # metres, both
     capsys.readouterr()
     assert main(["train", "--policy", "flow", "--init", str(oracle_run), "--data", str(out),   # an oracle base
                  "--out", str(tmp_path / "mixed"), "--steps", "1", "--batch-size", "4"]) == 2  # needs --oracle

@@ -214,3 +214,15 @@ def test_skip_noisy_stops_masks_base_motion_of_stance_noise_episodes(tmp_path):
     add(clean, 0, 4)
     with pytest.raises(ValueError, match="stance-noise"):
         _skip_noisy_stops(DemoDataset(tmp_path / "clean", horizon=3))
+
+
+def test_aux_features_ride_along_as_a_target_the_state_does_not_hold(root):
+    ds = DemoDataset(root, horizon=4, aux_features=(POSES,))
+    assert "aux" not in DemoDataset(root, horizon=4)[0] and ds.state_dim == 3        # the state stays proprio
+    ref = episode(1, LENGTHS[1])["extras"][POSES]
+    np.testing.assert_allclose(ds[LENGTHS[0] + 5]["aux"], ref[5], rtol=1e-6)        # episode 1, frame 5
+    np.testing.assert_allclose(ds.aux_values([LENGTHS[0] + 5, 0])[0], ref[5], rtol=1e-6)
+    with pytest.raises(ValueError, match="no float feature 'observation.nothing' \\(aux_features\\)"):
+        DemoDataset(root, horizon=4, aux_features=("observation.nothing",))
+    with pytest.raises(ValueError, match="without aux_features"):
+        DemoDataset(root, horizon=4).aux_values([0])

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from controllers.command import CommandLayout
-from haf_drake.experiments.open_loop import OpenLoopProbe, grasp_focus_weights, gripper_switches
+from haf_drake.experiments.focus import grasp_focus_weights, stop_focus_weights, walk_stops
+from haf_drake.experiments.open_loop import OpenLoopProbe, gripper_switches
 from haf_drake.sim.robots import controller_model, load_robot_spec
 from haf_drake.tasks.observation import proprio_names
 from policies import checkpoint as ckpt
@@ -41,6 +42,8 @@ def demos(tmp_path_factory, talos):
         action[:, arm] += 0.3 * np.sin(2 * s + np.arange(len(arm)) + ep)
         if ep == 0:
             action[60:, layout.index("left_gripper")] = 0.0                  # a grasp at frame 60
+        if ep == 1:
+            action[:50, layout.index("walk")] = 1.0                          # a stop of the walk at 50
         state = rng.normal(size=(T, len(proprio_names(robot))))      # unique rows identify the item
         frames = np.full((T, spec.camera.height, spec.camera.width, 3), 40 * ep, np.uint8)
         w.add_episode(frames, state, action, f"put the toy away {ep}", seed=ep, score=100.0,
@@ -117,6 +120,17 @@ def test_grasp_focus_weights_the_decisions_around_each_gripper_switch(demos, tal
     assert np.all(w[first + 30:first + 66] == 4.0)                       # frames 30-65 of episode 0
     assert w[first + 29] == 1.0 and w[first + 66] == 1.0
     assert np.all(w[demos.item_index(1, 0):] == 1.0)                     # no switch in episodes 1 and 2
+
+
+def test_stop_focus_weights_the_decisions_before_each_stop_of_the_walk(demos):
+    walk = demos.action_names.index("walk")
+    assert [walk_stops(demos.episode_arrays(ep)["action"], walk) for ep in range(3)] == [[], [50], []]
+    w = stop_focus_weights(demos, 3.0, before=20, after=5)
+    first = demos.item_index(1, 0)
+    assert np.all(w[first + 30:first + 56] == 3.0)                       # frames 30-55 of episode 1
+    assert w[first + 29] == 1.0 and w[first + 56] == 1.0
+    assert np.sum(w == 3.0) == 26                                        # nowhere else
+    assert np.all(stop_focus_weights(demos, 3.0, before=20, skip=[1]) == 1.0)   # base motion not trained there
 
 
 def test_weighted_batches_follow_the_weights_and_replay_on_resume():

@@ -36,24 +36,6 @@ def gripper_switches(actions: np.ndarray, spec: RobotSpec) -> list[tuple[int, in
     return sorted(out)
 
 
-def grasp_focus_weights(dataset, spec: RobotSpec, focus: float, *, before: int = 60, after: int = 5,
-                        hand_space=None) -> np.ndarray:
-    """Sampling weight of every dataset item: `focus` for the decisions from `before` frames
-    before to `after` frames after a gripper switch (the reach, the close, the release), 1
-    elsewhere. Their chunks hold the millimetre-precise part of a demonstration, about a
-    sixth of the frames."""
-    w = np.ones(len(dataset))
-    for ep in range(len(dataset.episodes)):
-        a = dataset.episode_arrays(ep)["action"]
-        a = hand_space.joint_part(a) if hand_space is not None else a
-        near = np.zeros(len(a), bool)
-        for t, _, _ in gripper_switches(a, spec):
-            near[max(0, t - before):t + after + 1] = True
-        first = dataset.item_index(ep, 0)
-        w[first:first + len(a)][near] = focus
-    return w
-
-
 def first_close(actions: np.ndarray, spec: RobotSpec) -> tuple[int, int] | None:
     """(frame, hand index) of the first gripper closing in a (T, D) joint-command array, or None."""
     closes = [(t, hand) for t, hand, closing in gripper_switches(actions, spec) if closing]

@@ -244,3 +244,45 @@ def test_a_normalizer_extended_keeps_its_units_and_takes_the_new_dims():
     assert joined.mean.tolist() == [1.0, 2.0, 3.0] and joined.std.tolist() == [2.0, 3.0, 4.0]
     with pytest.raises(ValueError, match="do not extend"):
         data.extended("state", base)
+
+
+def test_a_perception_head_learns_its_numbers_round_trips_and_leaves_sampling_alone(layout, tmp_path):
+    from policies import checkpoint as ckpt
+    from policies.factory import with_aux_head
+    from policies.normalize import compute_stats
+    from policies.synthetic import SyntheticChunkDataset
+
+    m = tiny_flow(layout)
+    obs = make_obs()
+    before = m.sample_actions(obs, generator=torch.Generator().manual_seed(3))
+    batch = make_batch(layout)
+    mean, std = torch.tensor([0.5, -0.2]), torch.tensor([0.1, 0.3])
+    level = torch.tensor([-1.0, 0.0, 1.0])                              # the numbers: each image's brightness
+    batch["image"] = (128 + 60 * level).to(torch.uint8)[:, None, None, None].expand_as(batch["image"]).clone()
+    batch["aux"] = mean + std * level[:, None]
+    plain = float(m.compute_loss(batch, generator=torch.Generator().manual_seed(1))[0])   # no head: aux unread
+    m = with_aux_head(m, mean, std, weight=0.5, seed=2)
+    assert (m.config.aux_dims, m.config.aux_weight) == (2, 0.5)
+    assert torch.equal(m.sample_actions(obs, generator=torch.Generator().manual_seed(3)), before)   # never read
+    loss, info = m.compute_loss(batch, generator=torch.Generator().manual_seed(1))
+    zero_start = ((batch["aux"] - mean) / std).pow(2).mean()            # the last layer starts at zero
+    assert float(loss) == pytest.approx(plain + 0.5 * float(zero_start), rel=1e-5)
+    assert info["aux_rms"] == pytest.approx(float((batch["aux"] - mean).pow(2).mean().sqrt()), rel=1e-5)
+    m.train()
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
+    for _ in range(60):
+        opt.zero_grad()
+        m.compute_loss(batch, generator=torch.Generator().manual_seed(1))[0].backward()
+        opt.step()
+    m.eval()
+    assert m.compute_loss(batch, generator=torch.Generator().manual_seed(1))[1]["aux_loss"] < 0.2 * float(zero_start)
+    assert m.backbone.image.pos.grad.abs().sum() > 0                     # it trains the perception
+    stats = compute_stats(SyntheticChunkDataset(layout, STATE_DIM, horizon=16, size=4))
+    ckpt.save_checkpoint(tmp_path / "ck", m, stats, "talos", step=1)
+    back = ckpt.load(tmp_path / "ck").model
+    assert back.config.aux_dims == 2 and torch.equal(back.aux_head.std, std)
+    assert torch.equal(with_aux_head(back, mean, std, weight=1.0).aux_head.net[0].weight, m.aux_head.net[0].weight)
+    with pytest.raises(ValueError, match="predicts 2 numbers, not 3"):
+        with_aux_head(back, torch.zeros(3), torch.ones(3), weight=1.0)
+    with pytest.raises(ValueError, match="positive spread"):
+        with_aux_head(tiny_flow(layout), mean, torch.tensor([0.1, 0.0]), weight=1.0)
