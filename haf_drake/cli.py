@@ -87,13 +87,13 @@ def cmd_sim_task(args) -> int:
     seeds = args.seeds or [args.seed]
     # bad input fails before any simulation
     make_policy(args.policy, 0, latency=args.latency, steer=args.steer, samples=args.samples,
-                coherent=args.coherent)
+                coherent=args.coherent, guidance=args.guidance)
     runs = []
     for seed in seeds:
         cfg = RolloutConfig(args.task, seed, ood=args.ood, policy=args.policy, noise=args.noise,
                             robot=args.robot or DEFAULT_ROBOT, duration=args.duration, record_html=args.record,
                             steer=args.steer, latency=args.latency, qp_solver=args.qp_solver or "osqp",
-                            samples=args.samples, coherent=args.coherent)
+                            samples=args.samples, coherent=args.coherent, guidance=args.guidance)
         runs.append(rollout_worker(cfg))
     if len(runs) == 1:
         r = dict(runs[0])
@@ -111,7 +111,8 @@ def cmd_sim_task(args) -> int:
 
 TASK_ONLY = {"--policy": ("policy", "scripted"), "--ood": ("ood", False), "--noise": ("noise", 0.0),
              "--steer": ("steer", None), "--latency": ("latency", "none"),
-             "--samples": ("samples", 1), "--coherent": ("coherent", 0)}     # option: (attribute, default)
+             "--samples": ("samples", 1), "--coherent": ("coherent", 0),
+             "--guidance": ("guidance", 1.0)}                                  # option: (attribute, default)
 
 
 def cmd_sim(args) -> int:
@@ -267,6 +268,7 @@ def cmd_eval(args) -> int:
                          workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
                          steer=args.steer, latency=args.latency, qp_solver=args.qp_solver, execute=args.execute,
                          duration=args.duration, samples=args.samples, coherent=args.coherent, blind=args.blind,
+                         guidance=args.guidance,
                          on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
     rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or []),
              "reach_follows": _follows(v.get("reach_compensation"))}
@@ -358,6 +360,10 @@ def _vla_args(p) -> None:
     p.add_argument("--coherent", type=t.integer(0), default=0, metavar="M",
                    help="with --samples K: average only the M of the K samples that best continue the previous "
                         "chunk's unexecuted commands (backward coherence; 1 <= M < K); default: 0, all K")
+    p.add_argument("--guidance", type=t.real(1.0), default=1.0, metavar="W",
+                   help="flow:RUN: classifier-free guidance on the image, v = v_grey + W (v - v_grey) with v_grey "
+                        "the velocity given a grey image (for a model trained with --image-dropout); default: 1, "
+                        "none")
     p.add_argument("--steer", metavar="STEER_RUN",
                    help="haf:RUN / flow:RUN: steer the VLA with this `haf-drake steer` run")
     p.add_argument("--latency", default="none", type=t.latency,

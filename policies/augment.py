@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -46,8 +47,16 @@ def augment_images(images: torch.Tensor, cfg: AugmentConfig, generator: torch.Ge
     return x.clamp(0, 255).round().to(torch.uint8).permute(0, 2, 3, 1).contiguous()
 
 
+GREY = 128          # the uint8 level of a dropped image: what a model trained with image dropout sees as "no image"
+
+
+def grey_like(images):
+    """A uniform grey batch of the shape and type of `images` (torch or numpy)."""
+    return torch.full_like(images, GREY) if torch.is_tensor(images) else np.full_like(images, GREY)
+
+
 def drop_images(images: torch.Tensor, rate: float, generator: torch.Generator) -> torch.Tensor:
     """A copy of a uint8 batch (B, H, W, 3) with each image, with probability `rate`, uniform grey
-    (128). Trained so, an oracle-perception model must take the target from its oracle numbers."""
+    (`GREY`). Trained so, an oracle-perception model must take the target from its oracle numbers."""
     keep = torch.rand(images.shape[0], generator=generator) >= rate
-    return torch.where(keep[:, None, None, None], images, torch.full_like(images, 128))
+    return torch.where(keep[:, None, None, None], images, grey_like(images))

@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 from .action_expert import ActionExpert
+from .augment import grey_like
 from .backbone import Backbone, KVCache, Obs, PrefixEncoder, as_batch_obs, attend
 from .configs import FlowVLAConfig
 from .flow import euler_integrate, flow_targets, loss_masks, masked_flow_loss, sample_time
@@ -138,16 +139,33 @@ class FlowVLA(ChunkPolicyMixin, nn.Module):
         return torch.randn(batch, self.horizon, self.action_dim, generator=generator
                            ).to(self.device)
 
+    def encode_imageless_prefix(self, obs: Obs) -> KVCache:
+        """The prefix of the observation with a grey image: what guidance steers away from."""
+        obs = as_batch_obs(obs, self.device)
+        return self.encode_prefix(dict(obs, image=grey_like(obs["image"])))
+
     @torch.no_grad()
     def sample_actions(self, obs: Obs, noise: torch.Tensor | None = None,
                        num_steps: int | None = None, generator: torch.Generator | None = None,
-                       use_prefix_cache: bool = True, cache: KVCache | None = None
-                       ) -> torch.Tensor:
-        """Sample a normalized chunk (B, H, D) by Euler integration from noise."""
+                       use_prefix_cache: bool = True, cache: KVCache | None = None,
+                       guidance: float = 1.0, imageless: KVCache | None = None) -> torch.Tensor:
+        """Sample a normalized chunk (B, H, D) by Euler integration from noise. `guidance` w != 1:
+        classifier-free guidance on the image, v = v_grey + w (v - v_grey), with v_grey the
+        velocity given a grey image (`imageless`, the cache of :meth:`encode_imageless_prefix`);
+        meaningful for a model trained with image dropout."""
         obs = as_batch_obs(obs, self.device)
         steps = num_steps or self.config.num_steps
         noise = self._noise(len(obs["instruction"]), generator) if noise is None else noise
-        if use_prefix_cache:
+        if guidance != 1.0:
+            if not use_prefix_cache:
+                raise ValueError("guidance runs on the prefix cache")
+            cache = cache if cache is not None else self.encode_prefix(obs)
+            grey = imageless if imageless is not None else self.encode_imageless_prefix(obs)
+
+            def fn(x, t):
+                v_grey = self.expert(x, t, grey)
+                return v_grey + guidance * (self.expert(x, t, cache) - v_grey)
+        elif use_prefix_cache:
             cache = cache if cache is not None else self.encode_prefix(obs)
             fn = lambda x, t: self.expert(x, t, cache)  # noqa: E731
         else:

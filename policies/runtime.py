@@ -6,6 +6,8 @@ call recorded in ``last_latency_s``. HAF-Steer hands its decoded noise through `
 (single-stage models) or ``stage3_noise`` (HAF-VLA). With ``samples`` K > 1 a chunk is the mean
 of K flow samples from independent noise (:func:`sample_mean`); with ``coherent`` M < K, the mean
 of the M samples that best continue the previous chunk's unexecuted rows (:func:`coherent_mean`).
+With ``guidance`` w > 1 each sample follows classifier-free guidance on the image
+(:meth:`policies.flow_vla.FlowVLA.sample_actions`).
 """
 
 from __future__ import annotations
@@ -22,19 +24,32 @@ from .layout import ActionLayout
 
 
 def draw_samples(model, obs: dict, samples: int, generator: torch.Generator | None = None,
-                 num_steps: int | None = None) -> torch.Tensor:
+                 num_steps: int | None = None, guidance: float = 1.0) -> torch.Tensor:
     """``samples`` normalized chunks (K, B, H, D) of a flow or HAF model, each from its own noise
-    draw; a single-stage model encodes the observation's prefix once for all of them."""
+    draw; a single-stage model encodes the observation's prefix once for all of them (and, with
+    image guidance w != 1, its grey-image prefix once)."""
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples}")
+    check_guidance(model.kind, guidance)
     if model.kind == "act":
         if samples != 1:
             raise ValueError("an ACT model samples no noise: samples must be 1")
         return model.sample_actions(obs)[None]
     kw = {"generator": generator} | ({"num_steps": num_steps} if num_steps is not None else {})
-    if model.kind == "flow" and samples > 1:
-        kw["cache"] = model.encode_prefix(as_batch_obs(obs, model.device))
+    if model.kind == "flow":
+        if samples > 1:
+            kw["cache"] = model.encode_prefix(as_batch_obs(obs, model.device))
+        if guidance != 1.0:
+            kw.update(guidance=guidance, imageless=model.encode_imageless_prefix(obs))
     return torch.stack([model.sample_actions(obs, **kw) for _ in range(samples)])
+
+
+def check_guidance(kind: str, guidance: float) -> None:
+    """Refuse image guidance below 1 or on a model other than a single-stage flow VLA."""
+    if not guidance >= 1.0:
+        raise ValueError(f"guidance must be at least 1 (1: none), got {guidance}")
+    if guidance != 1.0 and kind != "flow":
+        raise ValueError(f"image guidance needs a single-stage flow model, not {kind!r}")
 
 
 def sample_mean(model, obs: dict, samples: int, generator: torch.Generator | None = None,
@@ -84,14 +99,17 @@ class LoadedPolicy:
         samples: flow samples averaged into each chunk (1: one sample, as trained).
         coherent: of those, average only the ones this many nearest the previous chunk's
             unexecuted rows (`coherent_mean`); 0: all of them.
+        guidance: classifier-free guidance weight on the image (single-stage flow; 1: none).
     """
 
     def __init__(self, path: str | Path, expect_layout: ActionLayout | None = None,
                  expect_robot: str | None = None, expect_state_dim: int | None = None,
                  num_steps: int | None = None, seed: int = 0, expect_names=None, samples: int = 1,
-                 coherent: int = 0):
+                 coherent: int = 0, guidance: float = 1.0):
         check_samples(samples, coherent)
         c = ckpt.load(path, expect_layout, expect_robot, expect_state_dim, expect_names=expect_names)
+        check_guidance(c.meta["model_kind"], guidance)
+        self.guidance = guidance
         if samples > 1 and c.meta["model_kind"] == "act":
             raise ValueError(f"{path}: samples {samples}: an ACT model samples no noise (give 1)")
         self.samples, self.coherent = samples, coherent
@@ -131,14 +149,14 @@ class LoadedPolicy:
         if self.samples > 1:
             if noise is not None or stage3_noise is not None:
                 raise ValueError("a given noise is one sample; it cannot be averaged over samples > 1")
-            chunks = draw_samples(self.model, obs, self.samples, self.generator, self.num_steps)
+            chunks = draw_samples(self.model, obs, self.samples, self.generator, self.num_steps, self.guidance)
             before = None if previous is None or not self.coherent else self.normalizer.normalize(
                 "actions", torch.as_tensor(np.asarray(previous, np.float32)))[None]
             out = coherent_mean(chunks, before, self.coherent or self.samples)
         elif self.kind == "act":
             out = self.model.sample_actions(obs)
         elif self.kind == "flow":
-            out = self.model.sample_actions(obs, num_steps=self.num_steps, **kw)
+            out = self.model.sample_actions(obs, num_steps=self.num_steps, guidance=self.guidance, **kw)
         else:
             out = self.model.sample_actions(obs, stage3_noise=stage3_noise,
                                             num_steps=self.num_steps, **kw)

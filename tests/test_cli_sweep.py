@@ -89,6 +89,9 @@ CASES = [
      ["blind", "ck_vision", "vision model"]),
     ([*COLLECT, "--stance-noise", "0.04", "--takeover", "flow:{root}/ck_vision"], ["stance noise", "takeover"]),
     ([*COLLECT, "--restep"], ["restep", "stance noise"]),
+    ([*EVAL, "--guidance", "0.5"], ["--guidance", "'0.5'"]),
+    ([*EVAL, "--guidance", "2"], ["guidance", "single-stage flow VLA", "scripted"]),
+    (["sim", "--guidance", "2"], ["--guidance", "--task"]),
     # --- regenerate
     (["regenerate", "{root}/nowhere", "--out", "{root}/x"], ["nowhere", "not a dataset folder"]),
     (["regenerate", "{root}/dataset"], ["--out"]),

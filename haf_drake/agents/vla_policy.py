@@ -67,7 +67,7 @@ class ChunkedVLAPolicy(TaskPolicy):
 
     def __init__(self, run: str, *, kind: str | None = None, execute: int = 40, latency: str | float = "none",
                  seed: int = 0, num_steps: int | None = None, policy=None, samples: int = 1, coherent: int = 0,
-                 blind: bool = False):
+                 blind: bool = False, guidance: float = 1.0):
         from policies.runtime import check_samples
 
         if execute < 1:
@@ -76,6 +76,7 @@ class ChunkedVLAPolicy(TaskPolicy):
         self.samples = samples                    # flow samples averaged into each chunk
         self.coherent = coherent                  # ... only those nearest the previous chunk (0: all)
         self.blind = blind                        # a grey image in place of the camera's
+        self.guidance = guidance                  # classifier-free guidance weight on the image (1: none)
         if blind:
             from policies import checkpoint as ckpt
 
@@ -113,7 +114,7 @@ class ChunkedVLAPolicy(TaskPolicy):
             self.policy = LoadedPolicy(self.run, expect_layout=expect,
                                        expect_robot=robot.spec.name, expect_state_dim=len(proprio_names(robot)),
                                        num_steps=self.num_steps, seed=self.seed, expect_names=names,
-                                       samples=self.samples, coherent=self.coherent)
+                                       samples=self.samples, coherent=self.coherent, guidance=self.guidance)
         check_fits(self.run, self.policy.kind, self.policy.horizon, self.kind, self.execute)
         features = list(ckpt.state_features(self.policy.meta))
         unknown = [k for k in features[1:] if k != ORACLE_KEY]
@@ -163,7 +164,9 @@ class ChunkedVLAPolicy(TaskPolicy):
     def predict(self, obs: Observation) -> tuple[np.ndarray, float]:
         """A chunk (H, D) in robot units for this observation, and the seconds it took."""
         rest = None if self.chunk is None or not self.coherent else self.chunk[self.index:]
-        image = np.full_like(obs.image, 128) if self.blind else obs.image
+        from policies.augment import grey_like
+
+        image = grey_like(obs.image) if self.blind else obs.image
         chunk = self.policy.predict_chunk(image, self.model_state(obs), obs.instruction, previous=rest)
         return chunk, self.policy.last_latency_s
 

@@ -34,6 +34,7 @@ class RolloutConfig:
     samples: int = 1                    # VLA policies: flow samples averaged into each chunk
     coherent: int = 0                   # ... only those nearest the previous chunk's rest (0: all)
     blind: bool = False                 # VLA policies: a grey image in place of the camera's
+    guidance: float = 1.0               # flow VLAs: classifier-free guidance weight on the image (1: none)
 
 
 def rollout_worker(cfg: RolloutConfig) -> dict:
@@ -42,7 +43,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
 
     if cfg.takeover_at is None:
         policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute, cfg.samples,
-                             cfg.coherent, cfg.stance_noise, cfg.blind, cfg.restep)
+                             cfg.coherent, cfg.stance_noise, cfg.blind, cfg.restep, cfg.guidance)
     else:
         from ..agents.takeover import TakeoverPolicy
 
@@ -55,7 +56,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
                restep=cfg.restep,
                steer=cfg.steer, latency=cfg.latency,
                qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples, coherent=cfg.coherent,
-               blind=cfg.blind, time_limit_s=cfg.duration)
+               blind=cfg.blind, guidance=cfg.guidance, time_limit_s=cfg.duration)
     out.update(policy.episode_stats())
     if policy.events is not None:
         out["expert_events"] = [[t, what, details] for t, what, details in policy.events]

@@ -184,3 +184,19 @@ def test_loaded_policy_samples_refuse_a_given_noise(layout, saved):
     assert np.isfinite(coherent.predict_chunk(*args, previous=first[8:])).all()
     with pytest.raises(ValueError, match="coherent 3"):
         LoadedPolicy(path, expect_layout=layout, expect_robot="talos", samples=3, coherent=3)
+
+
+def test_loaded_policy_guides_a_flow_model_and_refuses_guidance_elsewhere(layout, saved, tmp_path):
+    _, haf_path = saved
+    with pytest.raises(ValueError, match="single-stage flow model, not 'haf'"):
+        LoadedPolicy(haf_path, expect_layout=layout, expect_robot="talos", guidance=2.0)
+    torch.manual_seed(0)
+    flow = build_policy("flow", layout, STATE_DIM, "tiny")
+    wake_zero_init(flow)
+    path = ckpt.save_checkpoint(tmp_path / "flow", flow, stats(layout), "talos", step=1)
+    obs = make_obs(1)
+    args = (obs["image"][0].numpy(), obs["state"][0].numpy(), obs["instruction"][0])
+    chunks = {(w, k): LoadedPolicy(path, expect_layout=layout, expect_robot="talos", guidance=w, samples=k,
+                                   seed=3).predict_chunk(*args) for w in (1.0, 3.0) for k in (1, 2)}
+    assert all(np.isfinite(c).all() for c in chunks.values())
+    assert not np.allclose(chunks[1.0, 1], chunks[3.0, 1]) and not np.allclose(chunks[1.0, 2], chunks[3.0, 2])

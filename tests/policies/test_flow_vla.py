@@ -286,3 +286,32 @@ def test_a_perception_head_learns_its_numbers_round_trips_and_leaves_sampling_al
         with_aux_head(back, torch.zeros(3), torch.ones(3), weight=1.0)
     with pytest.raises(ValueError, match="positive spread"):
         with_aux_head(tiny_flow(layout), mean, torch.tensor([0.1, 0.0]), weight=1.0)
+
+
+def test_image_guidance_steers_away_from_the_grey_image_velocity(layout):
+    from policies.augment import grey_like
+    from policies.flow import euler_integrate
+    from policies.runtime import check_guidance, draw_samples
+
+    m = tiny_flow(layout)
+    obs = make_obs()
+    noise = torch.randn(3, 16, 25, generator=torch.Generator().manual_seed(4))
+    plain = m.sample_actions(obs, noise=noise)
+    assert torch.equal(m.sample_actions(obs, noise=noise, guidance=1.0), plain)
+    cache = m.encode_prefix(obs)
+    grey = m.encode_prefix(dict(obs, image=grey_like(obs["image"])))
+    assert not torch.allclose(cache.keys[0], grey.keys[0])                  # the grey image is another prefix
+
+    def guided(x, t):
+        v_grey = m.expert(x, t, grey)
+        return v_grey + 2.0 * (m.expert(x, t, cache) - v_grey)
+    expected = euler_integrate(guided, noise, m.config.num_steps)
+    with torch.no_grad():
+        assert torch.allclose(m.sample_actions(obs, noise=noise, guidance=2.0), expected, atol=1e-6)
+    g = lambda: torch.Generator().manual_seed(9)  # noqa: E731
+    two = draw_samples(m, obs, 2, g(), guidance=2.0)
+    assert two.shape == (2, 3, 16, 25) and not torch.allclose(two, draw_samples(m, obs, 2, g()))
+    with pytest.raises(ValueError, match="at least 1"):
+        check_guidance("flow", 0.5)
+    with pytest.raises(ValueError, match="single-stage flow model, not 'haf'"):
+        check_guidance("haf", 2.0)
