@@ -87,13 +87,14 @@ def cmd_sim_task(args) -> int:
     seeds = args.seeds or [args.seed]
     # bad input fails before any simulation
     make_policy(args.policy, 0, latency=args.latency, steer=args.steer, samples=args.samples,
-                coherent=args.coherent, guidance=args.guidance)
+                coherent=args.coherent, guidance=args.guidance, guide=args.guide)
     runs = []
     for seed in seeds:
         cfg = RolloutConfig(args.task, seed, ood=args.ood, policy=args.policy, noise=args.noise,
                             robot=args.robot or DEFAULT_ROBOT, duration=args.duration, record_html=args.record,
                             steer=args.steer, latency=args.latency, qp_solver=args.qp_solver or "osqp",
-                            samples=args.samples, coherent=args.coherent, guidance=args.guidance)
+                            samples=args.samples, coherent=args.coherent, guidance=args.guidance,
+                            guide=args.guide)
         runs.append(rollout_worker(cfg))
     if len(runs) == 1:
         r = dict(runs[0])
@@ -112,7 +113,7 @@ def cmd_sim_task(args) -> int:
 TASK_ONLY = {"--policy": ("policy", "scripted"), "--ood": ("ood", False), "--noise": ("noise", 0.0),
              "--steer": ("steer", None), "--latency": ("latency", "none"),
              "--samples": ("samples", 1), "--coherent": ("coherent", 0),
-             "--guidance": ("guidance", 1.0)}                                  # option: (attribute, default)
+             "--guidance": ("guidance", 1.0), "--guide": ("guide", None)}      # option: (attribute, default)
 
 
 def cmd_sim(args) -> int:
@@ -268,7 +269,7 @@ def cmd_eval(args) -> int:
                          workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
                          steer=args.steer, latency=args.latency, qp_solver=args.qp_solver, execute=args.execute,
                          duration=args.duration, samples=args.samples, coherent=args.coherent, blind=args.blind,
-                         guidance=args.guidance,
+                         guidance=args.guidance, guide=args.guide,
                          on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
     rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or []),
              "reach_follows": _follows(v.get("reach_compensation"))}
@@ -364,6 +365,9 @@ def _vla_args(p) -> None:
                    help="flow:RUN: classifier-free guidance on the image, v = v_grey + W (v - v_grey) with v_grey "
                         "the velocity given a grey image (for a model trained with --image-dropout); default: 1, "
                         "none")
+    p.add_argument("--guide", metavar="GROUPS",
+                   help="with --guidance: guide only these action groups (move, head, waist, manip; joined by +, "
+                        "e.g. move: the base motion and squat); default: all")
     p.add_argument("--steer", metavar="STEER_RUN",
                    help="haf:RUN / flow:RUN: steer the VLA with this `haf-drake steer` run")
     p.add_argument("--latency", default="none", type=t.latency,

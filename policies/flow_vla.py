@@ -148,11 +148,13 @@ class FlowVLA(ChunkPolicyMixin, nn.Module):
     def sample_actions(self, obs: Obs, noise: torch.Tensor | None = None,
                        num_steps: int | None = None, generator: torch.Generator | None = None,
                        use_prefix_cache: bool = True, cache: KVCache | None = None,
-                       guidance: float = 1.0, imageless: KVCache | None = None) -> torch.Tensor:
+                       guidance: float = 1.0, imageless: KVCache | None = None,
+                       guided: torch.Tensor | None = None) -> torch.Tensor:
         """Sample a normalized chunk (B, H, D) by Euler integration from noise. `guidance` w != 1:
         classifier-free guidance on the image, v = v_grey + w (v - v_grey), with v_grey the
-        velocity given a grey image (`imageless`, the cache of :meth:`encode_imageless_prefix`);
-        meaningful for a model trained with image dropout."""
+        velocity given a grey image (`imageless`, the cache of :meth:`encode_imageless_prefix`),
+        on the channels `guided` (D,) bool (None: all; the others keep v); meaningful for a model
+        trained with image dropout."""
         obs = as_batch_obs(obs, self.device)
         steps = num_steps or self.config.num_steps
         noise = self._noise(len(obs["instruction"]), generator) if noise is None else noise
@@ -161,10 +163,11 @@ class FlowVLA(ChunkPolicyMixin, nn.Module):
                 raise ValueError("guidance runs on the prefix cache")
             cache = cache if cache is not None else self.encode_prefix(obs)
             grey = imageless if imageless is not None else self.encode_imageless_prefix(obs)
+            gain = (guidance - 1.0) * (1.0 if guided is None else guided.to(noise))
 
             def fn(x, t):
-                v_grey = self.expert(x, t, grey)
-                return v_grey + guidance * (self.expert(x, t, cache) - v_grey)
+                v = self.expert(x, t, cache)
+                return v + gain * (v - self.expert(x, t, grey))
         elif use_prefix_cache:
             cache = cache if cache is not None else self.encode_prefix(obs)
             fn = lambda x, t: self.expert(x, t, cache)  # noqa: E731

@@ -24,13 +24,14 @@ from .layout import ActionLayout
 
 
 def draw_samples(model, obs: dict, samples: int, generator: torch.Generator | None = None,
-                 num_steps: int | None = None, guidance: float = 1.0) -> torch.Tensor:
+                 num_steps: int | None = None, guidance: float = 1.0, guide: str | None = None) -> torch.Tensor:
     """``samples`` normalized chunks (K, B, H, D) of a flow or HAF model, each from its own noise
     draw; a single-stage model encodes the observation's prefix once for all of them (and, with
-    image guidance w != 1, its grey-image prefix once)."""
+    image guidance w != 1, its grey-image prefix once; `guide`: the action groups guided, e.g.
+    "move" or "move+head", default all)."""
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples}")
-    check_guidance(model.kind, guidance)
+    check_guidance(model.kind, guidance, guide, model.layout)
     if model.kind == "act":
         if samples != 1:
             raise ValueError("an ACT model samples no noise: samples must be 1")
@@ -40,16 +41,24 @@ def draw_samples(model, obs: dict, samples: int, generator: torch.Generator | No
         if samples > 1:
             kw["cache"] = model.encode_prefix(as_batch_obs(obs, model.device))
         if guidance != 1.0:
-            kw.update(guidance=guidance, imageless=model.encode_imageless_prefix(obs))
+            kw.update(guidance=guidance, imageless=model.encode_imageless_prefix(obs),
+                      guided=None if guide is None else model.layout.mask(guide))
     return torch.stack([model.sample_actions(obs, **kw) for _ in range(samples)])
 
 
-def check_guidance(kind: str, guidance: float) -> None:
-    """Refuse image guidance below 1 or on a model other than a single-stage flow VLA."""
+def check_guidance(kind: str, guidance: float, guide: str | None = None, layout: ActionLayout | None = None) -> None:
+    """Refuse image guidance below 1, on a model other than a single-stage flow VLA, or on
+    action groups the layout does not have."""
     if not guidance >= 1.0:
         raise ValueError(f"guidance must be at least 1 (1: none), got {guidance}")
     if guidance != 1.0 and kind != "flow":
         raise ValueError(f"image guidance needs a single-stage flow model, not {kind!r}")
+    if guide is not None:
+        if guidance == 1.0:
+            raise ValueError(f"guide {guide!r}: names the action groups guidance steers; give guidance > 1")
+        unknown = [g for g in guide.split("+") if layout is not None and g not in layout.groups]
+        if unknown:
+            raise ValueError(f"guide: unknown action group {unknown[0]!r}; the model has {'+'.join(layout.groups)}")
 
 
 def sample_mean(model, obs: dict, samples: int, generator: torch.Generator | None = None,
@@ -100,16 +109,17 @@ class LoadedPolicy:
         coherent: of those, average only the ones this many nearest the previous chunk's
             unexecuted rows (`coherent_mean`); 0: all of them.
         guidance: classifier-free guidance weight on the image (single-stage flow; 1: none).
+        guide: the action groups guidance steers ("move", "move+head", ...; None: all).
     """
 
     def __init__(self, path: str | Path, expect_layout: ActionLayout | None = None,
                  expect_robot: str | None = None, expect_state_dim: int | None = None,
                  num_steps: int | None = None, seed: int = 0, expect_names=None, samples: int = 1,
-                 coherent: int = 0, guidance: float = 1.0):
+                 coherent: int = 0, guidance: float = 1.0, guide: str | None = None):
         check_samples(samples, coherent)
         c = ckpt.load(path, expect_layout, expect_robot, expect_state_dim, expect_names=expect_names)
-        check_guidance(c.meta["model_kind"], guidance)
-        self.guidance = guidance
+        check_guidance(c.meta["model_kind"], guidance, guide, c.layout)
+        self.guidance, self.guide = guidance, guide
         if samples > 1 and c.meta["model_kind"] == "act":
             raise ValueError(f"{path}: samples {samples}: an ACT model samples no noise (give 1)")
         self.samples, self.coherent = samples, coherent
@@ -149,14 +159,17 @@ class LoadedPolicy:
         if self.samples > 1:
             if noise is not None or stage3_noise is not None:
                 raise ValueError("a given noise is one sample; it cannot be averaged over samples > 1")
-            chunks = draw_samples(self.model, obs, self.samples, self.generator, self.num_steps, self.guidance)
+            chunks = draw_samples(self.model, obs, self.samples, self.generator, self.num_steps, self.guidance,
+                                  self.guide)
             before = None if previous is None or not self.coherent else self.normalizer.normalize(
                 "actions", torch.as_tensor(np.asarray(previous, np.float32)))[None]
             out = coherent_mean(chunks, before, self.coherent or self.samples)
         elif self.kind == "act":
             out = self.model.sample_actions(obs)
         elif self.kind == "flow":
-            out = self.model.sample_actions(obs, num_steps=self.num_steps, guidance=self.guidance, **kw)
+            guided = None if self.guide is None else self.layout.mask(self.guide)
+            out = self.model.sample_actions(obs, num_steps=self.num_steps, guidance=self.guidance, guided=guided,
+                                            **kw)
         else:
             out = self.model.sample_actions(obs, stage3_noise=stage3_noise,
                                             num_steps=self.num_steps, **kw)

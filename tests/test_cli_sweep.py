@@ -92,6 +92,7 @@ CASES = [
     ([*EVAL, "--guidance", "0.5"], ["--guidance", "'0.5'"]),
     ([*EVAL, "--guidance", "2"], ["guidance", "single-stage flow VLA", "scripted"]),
     (["sim", "--guidance", "2"], ["--guidance", "--task"]),
+    ([*EVAL, "--guide", "move"], ["guidance", "single-stage flow VLA", "scripted"]),
     # --- regenerate
     (["regenerate", "{root}/nowhere", "--out", "{root}/x"], ["nowhere", "not a dataset folder"]),
     (["regenerate", "{root}/dataset"], ["--out"]),

@@ -67,7 +67,7 @@ class ChunkedVLAPolicy(TaskPolicy):
 
     def __init__(self, run: str, *, kind: str | None = None, execute: int = 40, latency: str | float = "none",
                  seed: int = 0, num_steps: int | None = None, policy=None, samples: int = 1, coherent: int = 0,
-                 blind: bool = False, guidance: float = 1.0):
+                 blind: bool = False, guidance: float = 1.0, guide: str | None = None):
         from policies.runtime import check_samples
 
         if execute < 1:
@@ -77,6 +77,7 @@ class ChunkedVLAPolicy(TaskPolicy):
         self.coherent = coherent                  # ... only those nearest the previous chunk (0: all)
         self.blind = blind                        # a grey image in place of the camera's
         self.guidance = guidance                  # classifier-free guidance weight on the image (1: none)
+        self.guide = guide                        # ... on these action groups ("move", "move+head"; None: all)
         if blind:
             from policies import checkpoint as ckpt
 
@@ -114,7 +115,8 @@ class ChunkedVLAPolicy(TaskPolicy):
             self.policy = LoadedPolicy(self.run, expect_layout=expect,
                                        expect_robot=robot.spec.name, expect_state_dim=len(proprio_names(robot)),
                                        num_steps=self.num_steps, seed=self.seed, expect_names=names,
-                                       samples=self.samples, coherent=self.coherent, guidance=self.guidance)
+                                       samples=self.samples, coherent=self.coherent, guidance=self.guidance,
+                                       guide=self.guide)
         check_fits(self.run, self.policy.kind, self.policy.horizon, self.kind, self.execute)
         features = list(ckpt.state_features(self.policy.meta))
         unknown = [k for k in features[1:] if k != ORACLE_KEY]

@@ -35,6 +35,7 @@ class RolloutConfig:
     coherent: int = 0                   # ... only those nearest the previous chunk's rest (0: all)
     blind: bool = False                 # VLA policies: a grey image in place of the camera's
     guidance: float = 1.0               # flow VLAs: classifier-free guidance weight on the image (1: none)
+    guide: str | None = None            # ... on these action groups (None: all)
 
 
 def rollout_worker(cfg: RolloutConfig) -> dict:
@@ -43,7 +44,8 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
 
     if cfg.takeover_at is None:
         policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute, cfg.samples,
-                             cfg.coherent, cfg.stance_noise, cfg.blind, cfg.restep, cfg.guidance)
+                             cfg.coherent, cfg.stance_noise, cfg.blind, cfg.restep, cfg.guidance,
+                             cfg.guide)
     else:
         from ..agents.takeover import TakeoverPolicy
 
@@ -56,7 +58,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
                restep=cfg.restep,
                steer=cfg.steer, latency=cfg.latency,
                qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples, coherent=cfg.coherent,
-               blind=cfg.blind, guidance=cfg.guidance, time_limit_s=cfg.duration)
+               blind=cfg.blind, guidance=cfg.guidance, guide=cfg.guide, time_limit_s=cfg.duration)
     out.update(policy.episode_stats())
     if policy.events is not None:
         out["expert_events"] = [[t, what, details] for t, what, details in policy.events]

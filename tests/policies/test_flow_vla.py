@@ -308,6 +308,14 @@ def test_image_guidance_steers_away_from_the_grey_image_velocity(layout):
     expected = euler_integrate(guided, noise, m.config.num_steps)
     with torch.no_grad():
         assert torch.allclose(m.sample_actions(obs, noise=noise, guidance=2.0), expected, atol=1e-6)
+    move = layout.mask("move")                                               # only the base motion guided
+
+    def guided_move(x, t):
+        v = m.expert(x, t, cache)
+        return v + move.float() * (v - m.expert(x, t, grey))
+    with torch.no_grad():
+        assert torch.allclose(m.sample_actions(obs, noise=noise, guidance=2.0, guided=move),
+                              euler_integrate(guided_move, noise, m.config.num_steps), atol=1e-6)
     g = lambda: torch.Generator().manual_seed(9)  # noqa: E731
     two = draw_samples(m, obs, 2, g(), guidance=2.0)
     assert two.shape == (2, 3, 16, 25) and not torch.allclose(two, draw_samples(m, obs, 2, g()))
@@ -315,3 +323,8 @@ def test_image_guidance_steers_away_from_the_grey_image_velocity(layout):
         check_guidance("flow", 0.5)
     with pytest.raises(ValueError, match="single-stage flow model, not 'haf'"):
         check_guidance("haf", 2.0)
+    with pytest.raises(ValueError, match="unknown action group 'legs'; the model has move\\+head"):
+        check_guidance("flow", 2.0, "move+legs", layout)
+    with pytest.raises(ValueError, match="give guidance > 1"):
+        check_guidance("flow", 1.0, "move", layout)
+    assert draw_samples(m, obs, 1, g(), guidance=2.0, guide="move").shape == (1, 3, 16, 25)
