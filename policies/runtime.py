@@ -31,7 +31,7 @@ def draw_samples(model, obs: dict, samples: int, generator: torch.Generator | No
     "move" or "move+head", default all)."""
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples}")
-    check_guidance(model.kind, guidance, guide, model.layout)
+    check_guidance(model.kind, guidance, guide, None if guide is None else model.layout)
     if model.kind == "act":
         if samples != 1:
             raise ValueError("an ACT model samples no noise: samples must be 1")
