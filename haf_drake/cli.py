@@ -9,6 +9,7 @@ import sys
 import traceback
 from pathlib import Path
 
+from controllers.base_goal import GOAL_NAMES, VELOCITY_NAMES
 from controllers.qp_solvers import QP_SOLVERS
 
 from .experiments import argtypes as t
@@ -302,12 +303,16 @@ def _refuse_hand_space(*vlas: str) -> None:
     for vla in vlas:
         run = vla.partition(":")[2] if ":" in vla else vla
         try:
-            space = ckpt.arm_space(ckpt.read_meta(run)) if Path(run).exists() else "joint"
+            meta = ckpt.read_meta(run) if Path(run).exists() else {}
+            space, base = ckpt.arm_space(meta), ckpt.base_space(meta)
         except (ckpt.CheckpointError, ValueError):
             continue                          # a corrupt checkpoint is reported where it is loaded
         if space == "hand":
             raise ValueError(f"{vla}: a hand-space VLA (train --arm-space hand) cannot be steered yet; its "
                              "offline buffer would need the demonstrations relabelled into hand space")
+        if base == "goal":
+            raise ValueError(f"{vla}: a goal-space VLA (train --base-space goal) cannot be steered yet; its "
+                             "offline buffer would need the demonstrations relabelled into goal space")
 
 
 def cmd_steer(args) -> int:
@@ -447,8 +452,26 @@ def _added_state_features(base: dict[str, int], given: dict[str, int]) -> dict[s
     return dict(list(given.items())[len(base):])
 
 
+def _goal_space_map(root: str, spec, hands):
+    """The action relabelling of a goal-space base (`controllers.base_goal`), then hand space if
+    `hands`: the map, the channel names and the features it reads."""
+    import json
+
+    from controllers.base_goal import POSES_KEY, GoalSpace
+
+    try:
+        feats = json.loads((Path(root) / "meta" / "info.json").read_text())["features"]
+        goal = GoalSpace(feats["action"]["names"], feats["observation.state"]["names"], feats[POSES_KEY]["names"])
+    except (OSError, KeyError, TypeError, json.JSONDecodeError) as e:
+        raise ValueError(f"--base-space goal: {root} lacks the recorded pelvis poses or names ({e!r}); "
+                         "recollect it with this code's `haf-drake collect`") from None
+    if hands is None:
+        return goal.to_goal, goal.names, goal.features
+    return (lambda a, f: hands.to_hand(goal.to_goal(a, f))), goal.rename(hands.names), goal.features
+
+
 def _training_data(data: list[str], spec, horizon: int, cache_gb: float | None, oracle: bool, arm_space: str,
-                   aux_oracle: bool = False):
+                   aux_oracle: bool = False, base_space: str = "velocity"):
     """The demonstration datasets as a model of that kind reads them (with the oracle numbers
     as each item's training-only "aux" target if `aux_oracle`), and the HandSpace of a
     hand-space model (else None). The decoded-video cache holds the whole data unless
@@ -463,9 +486,12 @@ def _training_data(data: list[str], spec, horizon: int, cache_gb: float | None, 
         from controllers.hand_space import HandSpace
 
         hands = HandSpace(controller_model(spec))
+    action_map, names, map_features = (hands.to_hand, hands.names, ()) if hands else (None, None, ())
+    if base_space == "goal":
+        action_map, names, map_features = _goal_space_map(data[0], spec, hands)
     ds = DemoDataset(data, horizon=horizon, cache_bytes=int((cache_gb or 0) * 2**30),
                      state_features=("observation.state", ORACLE_KEY) if oracle else ("observation.state",),
-                     action_map=hands.to_hand if hands else None, action_names=hands.names if hands else None,
+                     action_map=action_map, action_names=names, map_features=map_features,
                      aux_features=(ORACLE_KEY,) if aux_oracle else ())
     if len(ds.recorded_action_names) != len(spec.channels):
         raise ValueError(f"the datasets hold {len(ds.recorded_action_names)}-dimensional actions, robot "
@@ -490,7 +516,7 @@ def _skip_noisy_stops(ds) -> list[int]:
     noisy = [i for i, e in enumerate(ds.episodes) if e["info"].get("stance_noise") and not e["info"].get("restep")]
     if not noisy:
         raise ValueError("--skip-noisy-stops: none of these datasets' episodes was collected with --stance-noise")
-    ds.skip_channels(noisy, BASE_MOTION)
+    ds.skip_channels(noisy, [n for n in ds.action_names if n in BASE_MOTION + GOAL_NAMES])
     print(f"--skip-noisy-stops: no base motion trained in {len(noisy)} of {len(ds.episodes)} episodes", file=sys.stderr)
     return noisy
 
@@ -533,7 +559,7 @@ def cmd_probe(args) -> int:
     if args.ablate == "oracle-swap" and ORACLE_KEY not in features:
         raise ValueError(f"--ablate oracle-swap: {args.checkpoint} is not an oracle-perception model")
     ds, hands = _training_data(args.data, spec, c.model.horizon, args.cache_gb, ORACLE_KEY in features,
-                               ckpt.arm_space(c.meta))
+                               ckpt.arm_space(c.meta), base_space=ckpt.base_space(c.meta))
     _, val = split_dataset(ds, trained["val_fraction"], seed, val_episodes)
     episodes = held_out_episodes(val)
     probe = OpenLoopProbe(ds, episodes, spec, controller_model(spec), execute=args.execute, seed=seed,
@@ -587,7 +613,7 @@ def cmd_train(args) -> int:
         raise ValueError("--aux-oracle trains a single-stage vision model (--policy flow, without --oracle) "
                          "to see what the oracle numbers say")
     ds, hands = _training_data(args.data, spec, args.horizon, args.cache_gb, args.oracle, args.arm_space,
-                               aux_oracle=bool(args.aux_oracle))
+                               aux_oracle=bool(args.aux_oracle), base_space=args.base_space)
     noisy_stops = _skip_noisy_stops(ds) if args.skip_noisy_stops else []
     layout = ActionLayout(hands.group_slices() if hands else spec.group_slices())
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
@@ -613,7 +639,11 @@ def cmd_train(args) -> int:
             base = with_image_size(base, args.image_size)   # fine-tuned at another resolution
         model = haf_from_flow(base, args.policy) if args.policy.startswith("haf") else base
         if not args.renormalize:      # fine-tuning keeps the units the base model was trained in
-            normalizer = base_ckpt.normalizer.extended("state", normalizer) if added else base_ckpt.normalizer
+            kept = base_ckpt.normalizer.extended("state", normalizer) if added else base_ckpt.normalizer
+            if ckpt.base_space(base_ckpt.meta) != args.base_space:   # ... but the move channels' new ones
+                moved = GOAL_NAMES if args.base_space == "goal" else VELOCITY_NAMES
+                kept = kept.with_channels("actions", normalizer, [ds.action_names.index(n) for n in moved])
+            normalizer = kept
     else:
         sizes = {} if args.image_size is None else {"image_size": args.image_size}
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
@@ -628,6 +658,7 @@ def cmd_train(args) -> int:
                               seed=args.seed)
     model.state_features = ds.state_features
     model.arm_space = args.arm_space
+    model.base_space = args.base_space
     model.channel_names = {"state": ds.state_names, "actions": ds.action_names}
     probe = None
     if val_ds is not None:
@@ -651,6 +682,7 @@ def cmd_train(args) -> int:
     summary["aux_oracle_weight"] = args.aux_oracle
     summary["noisy_stop_episodes_without_base_motion"] = len(noisy_stops)
     summary["arm_space"] = args.arm_space
+    summary["base_space"] = args.base_space
     summary["normalizer_from"] = args.init if args.init and not args.renormalize else "training episodes"
     summary["data"], summary["init"] = list(args.data), args.init       # what the run was trained from
     summary["image_size"] = model.config.image_size
@@ -773,6 +805,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hand: each arm's joint targets are learned with its gripper pose relative to the "
                         "pelvis (relabelled by forward kinematics), which the closed loop reaches by inverse "
                         "kinematics from the predicted joints; default: joint")
+    p.add_argument("--base-space", choices=("velocity", "goal"), default="velocity",
+                   help="goal: the move group's vx, vy, yaw_rate are learned as the offset of the stance the "
+                        "walk ends at (forward, left, yaw; relabelled from the recorded pelvis), which the closed "
+                        "loop walks to; an --init of the other space keeps its weights, with new statistics for "
+                        "those channels; default: velocity")
     p.add_argument("--grasp-focus", type=t.positive, default=1.0, metavar="W",
                    help="draw the decisions of the 3 s before and 0.25 s after each gripper switch (the "
                         "reach, close and release, about 1/6 of the frames) W times as often; default: 1")

@@ -96,6 +96,18 @@ def arm_space(meta: Mapping[str, Any]) -> str:
     return space
 
 
+BASE_SPACES = ("velocity", "goal")
+
+
+def base_space(meta: Mapping[str, Any]) -> str:
+    """How a checkpoint's base motion is expressed (`controllers.base_goal`; checkpoints without
+    the field: velocity commands)."""
+    space = meta.get("base_space", "velocity")
+    if space not in BASE_SPACES:
+        raise ValueError(f"base_space {space!r}, expected one of {BASE_SPACES}")
+    return space
+
+
 def model_meta(model: nn.Module, robot: str) -> dict[str, Any]:
     features = model.state_features or {PROPRIO_KEY: int(model.state_dim)}
     if sum(features.values()) != int(model.state_dim):
@@ -104,7 +116,7 @@ def model_meta(model: nn.Module, robot: str) -> dict[str, Any]:
     return {"format_version": FORMAT_VERSION, "model_kind": model.kind, "channel_names": names,
             "model_config": model.config.to_dict(), "action_layout": model.layout.to_dict(),
             "robot": robot, "state_dim": int(model.state_dim), "state_features": dict(features),
-            "arm_space": model.arm_space}
+            "arm_space": model.arm_space, "base_space": model.base_space}
 
 
 def _remove_stale(path: Path) -> None:
@@ -198,8 +210,9 @@ def read_meta(path: str | Path) -> dict[str, Any]:
         ActionLayout.from_dict(meta["action_layout"])
         state_features(meta)
         arm_space(meta)
+        base_space(meta)
     except (KeyError, TypeError, ValueError, IndexError) as e:
-        raise CheckpointError(f"{path / CONFIG}: malformed action_layout, state_features or arm_space "
+        raise CheckpointError(f"{path / CONFIG}: malformed action_layout, state_features, arm_space or base_space "
                               f"({e!r})") from e
     return meta
 
@@ -286,6 +299,7 @@ def load(path: str | Path, expect_layout: ActionLayout | None = None,
                               f"state_dim {meta['state_dim']}")
     model.state_features = features
     model.arm_space = arm_space(meta)
+    model.base_space = base_space(meta)
     model.channel_names = meta.get("channel_names") or None
     return Checkpoint(model.to(map_location).eval(), normalizer, meta, path)
 

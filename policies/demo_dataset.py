@@ -141,6 +141,8 @@ class DemoDataset(Dataset):
             ``observation.privileged.oracle``).
         action_map, action_names: relabel each episode's actions (T, A) -> (T, A') at load, e.g.
             into hand space (``controllers.hand_space``), with the new channels' names.
+        map_features: float vector features the relabelling also reads: ``action_map(action,
+            {key: (T, D) array})`` (e.g. the pelvis poses a goal-space base needs).
         aux_features: float vector features concatenated into each item's "aux", a training-only
             target the model does not read (e.g. the oracle numbers a vision model's perception
             head learns to predict).
@@ -150,11 +152,15 @@ class DemoDataset(Dataset):
                  image_key: str = "observation.images.head", cache_frames: bool = True,
                  cache_bytes: int = 512 * 2**20, state_features: Sequence[str] = (STATE_KEY,),
                  action_map: Callable[[np.ndarray], np.ndarray] | None = None,
-                 action_names: Sequence[str] | None = None, aux_features: Sequence[str] = ()):
+                 action_names: Sequence[str] | None = None, aux_features: Sequence[str] = (),
+                 map_features: Sequence[str] = ()):
         paths = [roots] if isinstance(roots, (str, Path)) else list(roots)
         if not paths:
             raise ValueError("DemoDataset needs at least one root")
         self.state_keys, self.aux_keys = list(state_features), list(aux_features)
+        self.map_keys = list(map_features)
+        if self.map_keys and action_map is None:
+            raise ValueError("map_features are read by an action_map; none given")
         if not self.state_keys or self.state_keys[0] != STATE_KEY:
             raise ValueError(f"state_features must start with {STATE_KEY!r}, got {self.state_keys}")
         if (action_map is None) != (action_names is None):
@@ -184,7 +190,8 @@ class DemoDataset(Dataset):
                          "image shape": r.info["features"].get(self.image_key, {}).get("shape")}
         for root in self._roots:
             feats = root.info["features"]
-            for role, keys in (("state_features", self.state_keys), ("aux_features", self.aux_keys)):
+            for role, keys in (("state_features", self.state_keys), ("aux_features", self.aux_keys),
+                               ("map_features", self.map_keys)):
                 missing = [k for k in keys if k not in feats or feats[k]["dtype"] != "float32"]
                 if missing:
                     raise ValueError(f"{root.path} has no float feature {missing[0]!r} ({role}); "
@@ -200,13 +207,15 @@ class DemoDataset(Dataset):
 
     def _load_episode(self, root_index: int, row: dict) -> dict:
         root = self._roots[root_index]
-        keys = [*self.state_keys, *(k for k in self.aux_keys if k not in self.state_keys)]
+        keys = list(dict.fromkeys([*self.state_keys, *self.aux_keys, *self.map_keys]))
         t = root.table(row, [*keys, ACTION_KEY, "task_index", "frame_index"])
         state = np.concatenate([_vector(t, k) for k in self.state_keys], axis=1)
         aux = np.concatenate([_vector(t, k) for k in self.aux_keys], axis=1) if self.aux_keys else None
         action = _vector(t, ACTION_KEY)
         if self.action_map is not None:
-            action = np.asarray(self.action_map(action), np.float32)
+            extra = {k: _vector(t, k) for k in self.map_keys}
+            mapped = self.action_map(action, extra) if self.map_keys else self.action_map(action)
+            action = np.asarray(mapped, np.float32)
             if action.shape[1] != len(self._action_names):
                 raise ValueError(f"action_map gives {action.shape[1]} channels, action_names "
                                  f"has {len(self._action_names)}")

@@ -9,7 +9,7 @@ without statistics, or a tensor whose last dimension differs from the statistics
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -122,6 +122,20 @@ class Normalizer:
         joined = FeatureStats(*(np.concatenate([getattr(mine, f), getattr(theirs, f)[mine.dim:]])
                                 for f in ("mean", "std", "q01", "q99")))
         return Normalizer({**self.stats, key: joined}, self.modes)
+
+    def with_channels(self, key: str, other: "Normalizer", channels: Sequence[int]) -> "Normalizer":
+        """A copy whose `key` statistics take `other`'s for the dimensions `channels` (channels
+        relabelled into other units, e.g. a goal-space base) and keep this one's elsewhere."""
+        mine, theirs = self.stats[key], other.stats[key]
+        if theirs.dim != mine.dim:
+            raise ValueError(f"{key!r}: {theirs.dim} dimensions, these statistics have {mine.dim}")
+        idx = list(channels)
+        fields = {}
+        for f in ("mean", "std", "q01", "q99"):
+            a = np.array(getattr(mine, f), dtype=np.float64, copy=True)
+            a[idx] = np.asarray(getattr(theirs, f))[idx]
+            fields[f] = a
+        return Normalizer({**self.stats, key: FeatureStats(**fields)}, self.modes)
 
     def require(self, keys: Iterable[str], dims: Mapping[str, int] | None = None) -> None:
         """Raise unless statistics exist for ``keys`` (with the given dimensions)."""

@@ -16,6 +16,9 @@ class ChunkPolicyMixin:
     # "joint": the arm channels are joint targets; "hand": each arm's joint targets are followed by
     # its gripper pose (controllers.hand_space), which the closed loop turns into joints
     arm_space: str = "joint"
+    # "velocity": the move group commands vx, vy, yaw_rate; "goal": the stance it walks to in their
+    # place (controllers.base_goal), which the closed loop tracks
+    base_space: str = "velocity"
     # the dataset channel names the model was trained on, {"state": [...], "actions": [...]}
     channel_names: dict[str, list[str]] | None = None
 

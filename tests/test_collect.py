@@ -115,6 +115,17 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     assert main(["train", "--policy", "flow", "--arm-space", "hand", "--init", str(run), "--data", str(out),
                  "--out", str(tmp_path / "mixed_arms"), "--steps", "1", "--batch-size", "4"]) == 2
     assert "arm space 'joint'" in capsys.readouterr().err
+    # Goal space: the base's velocity channels become the stance offset; from a velocity base the
+    # weights and the other channels' statistics are kept (those three take the data's:
+    # test_base_goal.py).
+    goal_run = tmp_path / "goal"
+    assert main(["train", "--policy", "flow", "--base-space", "goal", "--init", str(run), "--data", str(out),
+                 "--out", str(goal_run), "--steps", "1", "--batch-size", "4"]) == 0
+    goal_ckpt, base_ckpt = ckpt.load(goal_run), ckpt.load(run)
+    assert ckpt.base_space(goal_ckpt.meta) == "goal" and ckpt.base_space(base_ckpt.meta) == "velocity"
+    assert goal_ckpt.meta["channel_names"]["actions"][:5] == ["goal_x", "goal_y", "goal_yaw", "pelvis_height", "walk"]
+    g, b = goal_ckpt.normalizer.stats["actions"], base_ckpt.normalizer.stats["actions"]
+    assert np.array_equal(g.mean[3:], b.mean[3:]) and np.array_equal(g.std[3:], b.std[3:])
     assert main(["steer", "--vla", str(hand_run), "--method", "haf-steer", "--task", "toy_storage",
                  "--out", str(tmp_path / "steer_hand")]) == 2                     # not steerable yet
     assert "cannot be steered yet" in capsys.readouterr().err and not (tmp_path / "steer_hand").exists()

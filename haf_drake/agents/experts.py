@@ -13,6 +13,7 @@ import pinocchio as pin
 from pydrake.math import RigidTransform
 
 from controllers.arm_ik import ArmIK, front_grasp_rotation
+from controllers.base_goal import FACE_GOAL_WITHIN, MIN_STEP_SPEED, PelvisFilter
 from controllers.command import CommandLayout
 from controllers.rotations import wrap_angle, yaw_of
 
@@ -24,8 +25,6 @@ from ..tasks.specs import TaskInstance
 REACH_FORWARD = 0.42        # m from the pelvis to a grasp point, along the heading
 HAND_LATERAL = 0.17         # m to the side for a one-hand grasp
 APPROACH = 0.08             # m of straight approach along the fingers before a grasp
-FACE_GOAL_WITHIN = 1.75     # rad: a goal further round than this is reached without turning to it
-MIN_STEP_SPEED = 0.04       # m/s: slower commands fall under the gait's walking threshold
 BLOCKED_LAG = 0.06          # m a hand may trail its path before the expert stops pushing
 LIFT = 0.10                 # m
 PAN_WALKING = 0.8           # rad: the head turned further aside than this while walking upsets the gait
@@ -84,7 +83,7 @@ class ScriptedExpert(TaskPolicy):
         self.perturb = np.zeros(layout.dim)
         self.last_label = self.cmd.copy()
         self.events: list[tuple[float, str, dict]] = []   # (t, what, details): the script's timeline
-        self._xy = None
+        self.stance_filter = PelvisFilter()
         self.heading = 0.0                   # the heading the expert has commanded (see walk_to)
         self.hold_down = np.pi / 4           # finger tilt of the last grasp, kept while holding
         self.ik_error = {s: 0.0 for s in SIDES}
@@ -120,14 +119,8 @@ class ScriptedExpert(TaskPolicy):
 
     def act(self, obs: Observation) -> np.ndarray:
         self.obs = obs
-        # The pelvis sways with every step: stances are judged on a filtered position, its lag
-        # (tau = 0.28 s) compensated by the filtered velocity.
-        c, s = np.cos(base_yaw(obs.q)), np.sin(base_yaw(obs.q))
-        v_W = np.array([c * obs.state[-3] - s * obs.state[-2], s * obs.state[-3] + c * obs.state[-2]])
-        if self._xy is None:
-            self._xy, self._vxy = obs.q[:2].copy(), v_W
-        self._xy = 0.85 * self._xy + 0.15 * obs.q[:2]
-        self._vxy = 0.85 * self._vxy + 0.15 * v_W
+        # The pelvis sways with every step: stances are judged on a filtered position.
+        self.stance_filter.update(obs.q[:2], base_yaw(obs.q), obs.state[-3:-1])
         try:
             next(self.script)
         except StopIteration:
@@ -159,7 +152,7 @@ class ScriptedExpert(TaskPolicy):
 
     @property
     def xy(self) -> np.ndarray:
-        return self._xy + 0.28 * self._vxy
+        return self.stance_filter.position
 
     def note(self, what: str, **details) -> None:
         self.events.append((round(self.obs.t, 2), what, details))

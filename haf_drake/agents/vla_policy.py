@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from ..sim.sources import COMMAND_PERIOD
+from ..tasks.observation import base_yaw
 from ..tasks.oracle import ORACLE_KEY, ORACLE_NAMES, oracle_state
 from ..tasks.rollout import Observation, TaskPolicy
 
@@ -93,6 +94,7 @@ class ChunkedVLAPolicy(TaskPolicy):
         self.joint_channels: list[int] = []
         self.oracle_perception, self.inst = False, None    # set from the checkpoint on reset
         self.hands = None                                   # a HandSpace, for hand-space checkpoints
+        self.base = None                                    # a BaseGoalTracker, for goal-space checkpoints
 
     def reset(self, inst, layout, robot) -> None:
         from policies import checkpoint as ckpt
@@ -109,8 +111,15 @@ class ChunkedVLAPolicy(TaskPolicy):
             self.hands = HandSpace(robot)
         expect = ActionLayout(self.hands.group_slices() if self.hands else robot.spec.group_slices())
         oracle = list(ORACLE_NAMES) if ORACLE_KEY in ckpt.state_features(meta) else []
-        names = {"state": proprio_names(robot) + oracle,
-                 "actions": self.hands.names if self.hands else [c.name for c in robot.spec.channels]}
+        actions = self.hands.names if self.hands else [c.name for c in robot.spec.channels]
+        self.base = None
+        if ckpt.base_space(meta) == "goal":
+            from controllers.base_goal import GOAL_NAMES, VELOCITY_NAMES, BaseGoalTracker
+
+            self.base = BaseGoalTracker(COMMAND_PERIOD)
+            actions = [GOAL_NAMES[VELOCITY_NAMES.index(n)] if n in VELOCITY_NAMES else n for n in actions]
+            self.move_index = [layout.index(n) for n in (*VELOCITY_NAMES, "walk")]
+        names = {"state": proprio_names(robot) + oracle, "actions": actions}
         if self.policy is None:
             self.policy = LoadedPolicy(self.run, expect_layout=expect,
                                        expect_robot=robot.spec.name, expect_state_dim=len(proprio_names(robot)),
@@ -148,14 +157,21 @@ class ChunkedVLAPolicy(TaskPolicy):
             self.latencies_s.append(latency_s)
             delay = self._delay_ticks(latency_s)
             self.pending = (obs.tick + delay, chunk, delay)
+        fresh = False
         if self.pending is not None and obs.tick >= self.pending[0]:
             switch, chunk, start = self.pending
-            self.chunk, self.index, self.pending = chunk, start + obs.tick - switch, None
+            self.chunk, self.index, self.pending, fresh = chunk, start + obs.tick - switch, None, True
+        if self.base is not None:
+            self.base.observe(obs.q[:2], base_yaw(obs.q), obs.state[-3:-1])
         if self.chunk is not None and self.index < len(self.chunk):
             self.hold = self.command(self.chunk[self.index])   # past the chunk's end: hold its last
             self.index += 1
-        self.executed.append(self.hold.copy())
-        return self.hold.copy()
+        out = self.hold.copy()
+        if self.base is not None:                              # the goal offset, walked to
+            goal = self.hold[self.move_index]
+            out[self.move_index] = self.base.command(goal[:3], float(goal[3]), fresh)
+        self.executed.append(out.copy())
+        return out
 
     def command(self, row: np.ndarray) -> np.ndarray:
         """One row of a chunk as the whole-body command (hand-space rows: through the arms' IK)."""
@@ -184,4 +200,5 @@ class ChunkedVLAPolicy(TaskPolicy):
         lat = np.asarray(self.latencies_s)
         return {"chunks": len(lat), "latency_ms_mean": 1e3 * float(lat.mean()) if len(lat) else None,
                 "oracle_perception": self.oracle_perception, "arm_space": "hand" if self.hands else "joint",
+                "base_space": "goal" if self.base else "velocity",
                 **command_jerk(np.asarray(self.executed), self.joint_channels)}

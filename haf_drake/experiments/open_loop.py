@@ -77,6 +77,9 @@ class OpenLoopProbe:
         ablation: one of `ABLATIONS` ("none": the recorded observation).
         hand_space: the `controllers.hand_space.HandSpace` of a hand-space model (its chunks are
             brought to joint commands as the closed loop does, by inverse kinematics).
+
+    For a goal-space base (`controllers.base_goal`) "base_velocity_rms" is the RMS error of the
+    planned stance offset, m, in the same channels.
     """
 
     def __init__(self, dataset, episodes: list[int], spec: RobotSpec, robot: RobotModel, *, execute: int = 40,
