@@ -198,9 +198,9 @@ class GoalSpace:
         self.i_v = where(state_names, ["base_vx", "base_vy"], "state entries")
         self.i_pose = where(pose_names, ["pelvis.x", "pelvis.y", "pelvis.qw", "pelvis.qx", "pelvis.qy", "pelvis.qz"],
                             "recorded poses")
-        self.names = self.rename(action_names)
+        self.names = self.relabelled(action_names)
 
-    def rename(self, names) -> list[str]:
+    def relabelled(self, names) -> list[str]:
         """`names` with the velocity channels' names replaced by the goal offsets'."""
         return [GOAL_NAMES[VELOCITY_NAMES.index(n)] if n in VELOCITY_NAMES else n for n in names]
 

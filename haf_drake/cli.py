@@ -467,7 +467,7 @@ def _goal_space_map(root: str, spec, hands):
                          "recollect it with this code's `haf-drake collect`") from None
     if hands is None:
         return goal.to_goal, goal.names, goal.features
-    return (lambda a, f: hands.to_hand(goal.to_goal(a, f))), goal.rename(hands.names), goal.features
+    return (lambda a, f: hands.to_hand(goal.to_goal(a, f))), goal.relabelled(hands.names), goal.features
 
 
 def _training_data(data: list[str], spec, horizon: int, cache_gb: float | None, oracle: bool, arm_space: str,
