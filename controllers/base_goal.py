@@ -29,6 +29,7 @@ FILTER_LEAD_S = 0.28                    # ... whose lag is made up by its low-pa
 SETTLE_FRAMES = 32          # frames after a walk's end whose pelvis heading is the goal's (1.6 s)
 STOP_TOLERANCE_M = 0.01     # the walk ends this near the goal ...
 STOP_TOLERANCE_RAD = 0.03   # ... and this near its heading
+WALK_GRACE_S = 2.0           # a walk the policy's flag no longer asks for ends this much later
 MIN_STEP_SPEED = 0.04       # m/s: slower planar commands fall under the gait's walking threshold
 TURN_FIRST_BEYOND_M = 0.3   # a farther goal is turned to before walking (within FACE_GOAL_WITHIN)
 FACE_GOAL_WITHIN = 1.75     # rad
@@ -92,10 +93,11 @@ def goal_labels(action: np.ndarray, xy: np.ndarray, yaw: np.ndarray, v_heading: 
 class BaseGoalTracker:
     """Turns goal-space move rows back into velocity commands, tick by tick.
 
-    Each chunk's first walking row (and the first after a walk ends) latches the goal in the
+    The first walking row, and each chunk's first while a walk goes on, latches the goal in the
     world; the tracker then walks there on the filtered pelvis and the heading it commands (the
     integral of its yaw rates, where the gait puts the feet), as the scripted expert does, and
-    holds still once there until the policy's walk flag drops or a new chunk asks again."""
+    holds still once there until a new chunk asks for a stance beyond the tolerance or the
+    policy's walk flag drops (`command`)."""
 
     def __init__(self, period: float):
         self.period = period
@@ -107,6 +109,7 @@ class BaseGoalTracker:
         self.goal: np.ndarray | None = None       # world x, y, yaw
         self.heading = 0.0
         self.phase = "stand"                      # turn -> walk -> final -> reached | stand
+        self.flag_down = 0                        # ticks the policy's walk flag has been down
 
     def observe(self, xy: np.ndarray, yaw: float, v_heading: np.ndarray) -> None:
         """Every tick, before `command`: the measured pelvis."""
@@ -115,13 +118,28 @@ class BaseGoalTracker:
 
     def command(self, offset: np.ndarray, walk: float, new_chunk: bool) -> tuple[float, float, float, float]:
         """(vx, vy, yaw_rate, walk) for a row whose goal offset is `offset` (forward, left, yaw)
-        and walk flag `walk`; `new_chunk`: the row opens a chunk (fresh perception)."""
-        if walk < 0.5 or not np.all(np.isfinite(offset)):
-            self.goal, self.phase = None, "stand"
+        and walk flag `walk`; `new_chunk`: the row opens a chunk (fresh perception).
+
+        The policy's walk flag starts walks (and, in a new chunk, moves their goal); a walk ends
+        at its goal, or once the flag has stayed down for WALK_GRACE_S: the demonstrations drop it
+        when the expert arrives, which a policy that walks another way times wrongly."""
+        if not np.all(np.isfinite(offset)):
+            self.reset_walk()
             return 0.0, 0.0, 0.0, 0.0
-        if self.goal is None or (new_chunk and self.phase != "reached") or (new_chunk and self._beyond(offset)):
+        walking = self.phase in ("turn", "walk", "final")
+        if walk < 0.5:
+            self.flag_down += 1
+            if not walking or self.flag_down * self.period > WALK_GRACE_S + 1e-9:
+                self.reset_walk()
+                return 0.0, 0.0, 0.0, 0.0
+            return self._step()
+        self.flag_down = 0
+        if self.goal is None or (new_chunk and (walking or self._beyond(offset))):
             self._latch(np.asarray(offset, float))
         return self._step()
+
+    def reset_walk(self) -> None:
+        self.goal, self.phase, self.flag_down = None, "stand", 0
 
     def _beyond(self, offset: np.ndarray) -> bool:
         return bool(np.hypot(offset[0], offset[1]) >= STOP_TOLERANCE_M or abs(offset[2]) >= STOP_TOLERANCE_RAD)

@@ -9,6 +9,7 @@ from controllers.base_goal import (
     SETTLE_FRAMES,
     STOP_TOLERANCE_M,
     STOP_TOLERANCE_RAD,
+    WALK_GRACE_S,
     BaseGoalTracker,
     GoalSpace,
     PelvisFilter,
@@ -119,11 +120,13 @@ def test_the_tracker_stands_for_a_dropped_walk_flag_a_goal_within_tolerance_and_
         tracker.reset()
         tracker.observe(np.zeros(2), 0.0, np.zeros(2))
         assert tracker.command(np.array(offset), walk, True) == (0.0, 0.0, 0.0, 0.0)
-    # A walk under way ends when the policy's flag drops, wherever the robot is.
+    # A walk under way goes on to its goal when the policy's flag drops, for WALK_GRACE_S at most.
     tracker.reset()
     tracker.observe(np.zeros(2), 0.0, np.zeros(2))
     assert tracker.command(np.array([0.2, 0.0, 0.0]), 1.0, True)[3] == 1.0
-    assert tracker.command(np.array([0.2, 0.0, 0.0]), 0.0, False) == (0.0, 0.0, 0.0, 0.0)
+    grace = round(WALK_GRACE_S / DT)
+    flags = [tracker.command(np.array([0.2, 0.0, 0.0]), 0.0, k % 40 == 0)[3] for k in range(grace + 1)]
+    assert flags[:grace] == [1.0] * grace and flags[grace] == 0.0 and tracker.phase == "stand"
 
 
 def test_a_goal_space_chunk_walks_talos_to_its_stance():
