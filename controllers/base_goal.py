@@ -149,12 +149,16 @@ class BaseGoalTracker:
         c, s = np.cos(self.yaw), np.sin(self.yaw)
         self.goal = np.array([p[0] + c * offset[0] - s * offset[1], p[1] + s * offset[0] + c * offset[1],
                               self.yaw + offset[2]])
-        if self.phase in ("stand", "reached"):     # a new walk: from the pelvis heading, as the expert
+        new_walk = self.phase in ("stand", "reached")
+        if new_walk:                               # from the pelvis heading, as the expert
             self.heading = self.yaw
-            d = self.goal[:2] - p
-            bearing = np.arctan2(d[1], d[0])
-            far = np.linalg.norm(d) > TURN_FIRST_BEYOND_M and abs(wrap_angle(bearing - self.heading)) < FACE_GOAL_WITHIN
+        d = self.goal[:2] - p
+        bearing = np.arctan2(d[1], d[0])
+        far = np.linalg.norm(d) > TURN_FIRST_BEYOND_M and abs(wrap_angle(bearing - self.heading)) < FACE_GOAL_WITHIN
+        if new_walk:
             self.phase = "turn" if far else "final"
+        elif self.phase == "final" and far:       # a goal moved farther: walk at the expert's pace again
+            self.phase = "walk"
 
     def _step(self) -> tuple[float, float, float, float]:
         d = self.goal[:2] - self.filter.position

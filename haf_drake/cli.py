@@ -648,6 +648,11 @@ def cmd_train(args) -> int:
         sizes = {} if args.image_size is None else {"image_size": args.image_size}
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
                              language=args.language, **sizes)
+    if args.ignore_state:
+        unknown = [n for n in args.ignore_state if n not in ds.state_names]
+        if unknown:
+            raise ValueError(f"--ignore-state: unknown state entries {unknown}; the state has {ds.state_names}")
+        normalizer = normalizer.without("state", [ds.state_names.index(n) for n in args.ignore_state])
     if args.aux_oracle:
         import numpy as np
 
@@ -683,6 +688,7 @@ def cmd_train(args) -> int:
     summary["noisy_stop_episodes_without_base_motion"] = len(noisy_stops)
     summary["arm_space"] = args.arm_space
     summary["base_space"] = args.base_space
+    summary["ignored_state"] = [ds.state_names[i] for i in normalizer.unseen("state")]
     summary["normalizer_from"] = args.init if args.init and not args.renormalize else "training episodes"
     summary["data"], summary["init"] = list(args.data), args.init       # what the run was trained from
     summary["image_size"] = model.config.image_size
@@ -810,6 +816,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "walk ends at (forward, left, yaw; relabelled from the recorded pelvis), which the closed "
                         "loop walks to; an --init of the other space keeps its weights, with new statistics for "
                         "those channels; default: velocity")
+    p.add_argument("--ignore-state", type=lambda v: [n for n in v.split(",") if n], default=[], metavar="NAMES",
+                   help="state entries the model never sees (normalized to zero in training and in the closed loop, "
+                        "through the checkpoint's statistics), comma separated, e.g. base_vx,base_vy,base_yaw_rate: "
+                        "the measured velocity a goal-space model would read the distance left from; default: none")
     p.add_argument("--grasp-focus", type=t.positive, default=1.0, metavar="W",
                    help="draw the decisions of the 3 s before and 0.25 s after each gripper switch (the "
                         "reach, close and release, about 1/6 of the frames) W times as often; default: 1")

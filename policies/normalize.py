@@ -16,6 +16,7 @@ import torch
 
 MODES = ("meanstd", "quantile")
 STD_FLOOR = 1e-3
+UNSEEN_SCALE = 1e9          # the scale of an entry the model is not to see (Normalizer.without)
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,21 @@ class Normalizer:
             a[idx] = np.asarray(getattr(theirs, f))[idx]
             fields[f] = a
         return Normalizer({**self.stats, key: FeatureStats(**fields)}, self.modes)
+
+    def without(self, key: str, channels: Sequence[int]) -> "Normalizer":
+        """A copy that normalizes the dimensions `channels` of `key` to zero, whatever their
+        value (mean 0, scale UNSEEN_SCALE): the model trained and run with it never sees them
+        (e.g. the measured base velocity, which demonstrations tie to the distance still to walk)."""
+        s = self.stats[key]
+        idx = list(channels)
+        fields = {f: np.array(getattr(s, f), dtype=np.float64, copy=True) for f in ("mean", "std", "q01", "q99")}
+        for f, v in (("mean", 0.0), ("std", UNSEEN_SCALE), ("q01", -UNSEEN_SCALE), ("q99", UNSEEN_SCALE)):
+            fields[f][idx] = v
+        return Normalizer({**self.stats, key: FeatureStats(**fields)}, self.modes)
+
+    def unseen(self, key: str) -> list[int]:
+        """The dimensions of `key` that `without` hid."""
+        return [int(i) for i in np.flatnonzero(np.asarray(self.stats[key].std) >= UNSEEN_SCALE)]
 
     def require(self, keys: Iterable[str], dims: Mapping[str, int] | None = None) -> None:
         """Raise unless statistics exist for ``keys`` (with the given dimensions)."""

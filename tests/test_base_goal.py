@@ -79,6 +79,19 @@ def test_a_normalizer_takes_other_statistics_for_some_channels_only():
         mine.with_channels("actions", short, [0])
 
 
+def test_the_state_entries_a_model_must_not_see_normalize_to_zero():
+    from policies.normalize import FeatureStats, Normalizer
+
+    norm = Normalizer({"state": FeatureStats.from_samples(np.random.default_rng(0).normal(2, 1, size=(50, 4)))})
+    hidden = norm.without("state", [1, 3])
+    x = np.array([[5.0, 0.3, -2.0, 0.7], [1.0, 9.0, 4.0, -8.0]])
+    out = hidden.normalize("state", x)
+    assert np.abs(out[:, [1, 3]]).max() < 1e-7 and hidden.unseen("state") == [1, 3] and norm.unseen("state") == []
+    np.testing.assert_allclose(out[:, [0, 2]], norm.normalize("state", x)[:, [0, 2]])
+    restored = Normalizer.from_dict(hidden.to_dict())                 # it rides in the checkpoint
+    assert restored.unseen("state") == [1, 3]
+
+
 def _drive(tracker, goal, ticks=600, walk=1.0):
     """A point robot that moves as commanded, each 2 s chunk offering the world `goal` (x, y, yaw) as
     seen from where it stands; its pose at the end, the last command and the ticks run."""

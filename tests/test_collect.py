@@ -126,6 +126,16 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     assert goal_ckpt.meta["channel_names"]["actions"][:5] == ["goal_x", "goal_y", "goal_yaw", "pelvis_height", "walk"]
     g, b = goal_ckpt.normalizer.stats["actions"], base_ckpt.normalizer.stats["actions"]
     assert np.array_equal(g.mean[3:], b.mean[3:]) and np.array_equal(g.std[3:], b.std[3:])
+    # State entries hidden from the model ride in its statistics; an unknown one is named.
+    blind_run = tmp_path / "novel"
+    assert main(["train", "--policy", "flow", "--base-space", "goal", "--ignore-state", "base_vx,base_vy",
+                 "--data", str(out), "--out", str(blind_run), "--steps", "1", "--batch-size", "4"]) == 0
+    names = ckpt.read_meta(blind_run)["channel_names"]["state"]
+    assert [names[i] for i in ckpt.load(blind_run).normalizer.unseen("state")] == ["base_vx", "base_vy"]
+    capsys.readouterr()
+    assert main(["train", "--policy", "flow", "--ignore-state", "base_vz", "--data", str(out),
+                 "--out", str(tmp_path / "typo"), "--steps", "1", "--batch-size", "4"]) == 2
+    assert "unknown state entries ['base_vz']" in capsys.readouterr().err
     assert main(["steer", "--vla", str(hand_run), "--method", "haf-steer", "--task", "toy_storage",
                  "--out", str(tmp_path / "steer_hand")]) == 2                     # not steerable yet
     assert "cannot be steered yet" in capsys.readouterr().err and not (tmp_path / "steer_hand").exists()
