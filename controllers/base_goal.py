@@ -101,11 +101,11 @@ class BaseGoalTracker:
 
     def __init__(self, period: float):
         self.period = period
-        self.filter = PelvisFilter()
         self.reset()
 
     def reset(self) -> None:
         self.filter = PelvisFilter()
+        self.yaw = 0.0                            # the measured pelvis yaw (`observe`)
         self.goal: np.ndarray | None = None       # world x, y, yaw
         self.heading = 0.0
         self.phase = "stand"                      # turn -> walk -> final -> reached | stand

@@ -454,7 +454,8 @@ def _added_state_features(base: dict[str, int], given: dict[str, int]) -> dict[s
 
 def _goal_space_map(root: str, spec, hands):
     """The action relabelling of a goal-space base (`controllers.base_goal`), then hand space if
-    `hands`: the map, the channel names and the features it reads."""
+    `hands`: the map, the channel names and the features it reads (named after the first root:
+    every root's recorded poses start with the pelvis, `tasks.rollout.object_pose_names`)."""
     import json
 
     from controllers.base_goal import POSES_KEY, GoalSpace
