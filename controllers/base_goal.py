@@ -18,11 +18,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .rotations import wrap_angle
+from .rotations import rot2, wrap_angle, yaw_of_quat_wxyz
 
 GOAL_NAMES = ("goal_x", "goal_y", "goal_yaw")      # in place of vx, vy, yaw_rate
 VELOCITY_NAMES = ("vx", "vy", "yaw_rate")
-BASE_SPACES = ("velocity", "goal")
 
 FILTER_GAIN, FILTER_KEEP = 0.15, 0.85   # the stance position is a low-passed pelvis position ...
 FILTER_LEAD_S = 0.28                    # ... whose lag is made up by its low-passed velocity (the expert's)
@@ -57,9 +56,9 @@ class PelvisFilter:
         return self.xy + FILTER_LEAD_S * self.vxy
 
 
-def _in_heading(d_W: np.ndarray, yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([c * d_W[0] + s * d_W[1], -s * d_W[0] + c * d_W[1]])
+def goal_names(names) -> list[str]:
+    """Channel `names` with the velocity channels' names replaced by the goal offsets'."""
+    return [GOAL_NAMES[VELOCITY_NAMES.index(n)] if n in VELOCITY_NAMES else n for n in names]
 
 
 def goal_labels(action: np.ndarray, xy: np.ndarray, yaw: np.ndarray, v_heading: np.ndarray,
@@ -82,10 +81,10 @@ def goal_labels(action: np.ndarray, xy: np.ndarray, yaw: np.ndarray, v_heading: 
         end = t + int(np.argmax(~on[t:])) if (~on[t:]).any() else len(out)     # first frame after the walk
         drop = min(end, len(out) - 1)
         nxt = end + int(np.argmax(on[end:])) if on[end:].any() else len(out)
-        settle = min(end + SETTLE_FRAMES, nxt, len(out)) - 1
+        settle = min(end + SETTLE_FRAMES, nxt, len(out)) - 1      # never before the drop
         for k in range(t, end):
-            out[k, vel[0]], out[k, vel[1]] = _in_heading(p[drop] - p[k], float(yaw[k]))
-            out[k, vel[2]] = wrap_angle(float(yaw[max(settle, drop)]) - float(yaw[k]))
+            out[k, vel[0]], out[k, vel[1]] = rot2(float(yaw[k])).T @ (p[drop] - p[k])
+            out[k, vel[2]] = wrap_angle(float(yaw[settle]) - float(yaw[k]))
         t = end
     return out
 
@@ -146,9 +145,7 @@ class BaseGoalTracker:
 
     def _latch(self, offset: np.ndarray) -> None:
         p = self.filter.position
-        c, s = np.cos(self.yaw), np.sin(self.yaw)
-        self.goal = np.array([p[0] + c * offset[0] - s * offset[1], p[1] + s * offset[0] + c * offset[1],
-                              self.yaw + offset[2]])
+        self.goal = np.array([*(p + rot2(self.yaw) @ offset[:2]), self.yaw + offset[2]])
         new_walk = self.phase in ("stand", "reached")
         if new_walk:                               # from the pelvis heading, as the expert
             self.heading = self.yaw
@@ -162,7 +159,7 @@ class BaseGoalTracker:
 
     def _step(self) -> tuple[float, float, float, float]:
         d = self.goal[:2] - self.filter.position
-        ex, ey = _in_heading(d, self.heading)
+        ex, ey = rot2(self.heading).T @ d
         bearing_error = wrap_angle(float(np.arctan2(d[1], d[0])) - self.heading)
         v = np.zeros(2)
         wz = 0.0
@@ -220,14 +217,10 @@ class GoalSpace:
         self.i_v = where(state_names, ["base_vx", "base_vy"], "state entries")
         self.i_pose = where(pose_names, ["pelvis.x", "pelvis.y", "pelvis.qw", "pelvis.qx", "pelvis.qy", "pelvis.qz"],
                             "recorded poses")
-        self.names = self.relabelled(action_names)
-
-    def relabelled(self, names) -> list[str]:
-        """`names` with the velocity channels' names replaced by the goal offsets'."""
-        return [GOAL_NAMES[VELOCITY_NAMES.index(n)] if n in VELOCITY_NAMES else n for n in names]
+        self.names = goal_names(action_names)
 
     def to_goal(self, action: np.ndarray, features: dict) -> np.ndarray:
         poses, state = features[POSES_KEY], features[STATE_KEY]
         x, y, qw, qx, qy, qz = (poses[:, i].astype(float) for i in self.i_pose)
-        yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-        return goal_labels(action, np.column_stack([x, y]), yaw, state[:, self.i_v], self.vel, self.walk)
+        return goal_labels(action, np.column_stack([x, y]), yaw_of_quat_wxyz(qw, qx, qy, qz), state[:, self.i_v],
+                           self.vel, self.walk)

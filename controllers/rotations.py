@@ -24,6 +24,11 @@ def yaw_of(R: np.ndarray) -> float:
     return math.atan2(R[1][0], R[0][0])
 
 
+def yaw_of_quat_wxyz(w, x, y, z):
+    """Heading of unit quaternions (w, x, y, z), elementwise on arrays: `yaw_of` without the matrix."""
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
 def wrap_angle(a: float) -> float:
     """`a` in [-pi, pi)."""
     return float((a + np.pi) % (2.0 * np.pi) - np.pi)

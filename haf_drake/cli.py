@@ -458,7 +458,7 @@ def _goal_space_map(root: str, spec, hands):
     every root's recorded poses start with the pelvis, `tasks.rollout.object_pose_names`)."""
     import json
 
-    from controllers.base_goal import POSES_KEY, GoalSpace
+    from controllers.base_goal import POSES_KEY, GoalSpace, goal_names
 
     try:
         feats = json.loads((Path(root) / "meta" / "info.json").read_text())["features"]
@@ -468,7 +468,7 @@ def _goal_space_map(root: str, spec, hands):
                          "recollect it with this code's `haf-drake collect`") from None
     if hands is None:
         return goal.to_goal, goal.names, goal.features
-    return (lambda a, f: hands.to_hand(goal.to_goal(a, f))), goal.relabelled(hands.names), goal.features
+    return (lambda a, f: hands.to_hand(goal.to_goal(a, f))), goal_names(hands.names), goal.features
 
 
 def _training_data(data: list[str], spec, horizon: int, cache_gb: float | None, oracle: bool, arm_space: str,

@@ -41,3 +41,11 @@ def test_a_point_in_the_heading_frame_ignores_roll_and_pitch():
     assert in_heading_frame(p_WB + [0.0, 0.5, 0.3], R_WB, p_WB) == pytest.approx([0.5, 0.0, 0.3])
     both = in_heading_frame([p_WB + [0.0, 0.5, 0.3], p_WB + [-0.2, 0.0, 0.0]], R_WB, p_WB)
     assert both == pytest.approx(np.array([[0.5, 0.0, 0.3], [0.0, 0.2, 0.0]]))
+
+
+def test_yaw_of_quaternions_matches_the_rotation_matrix_yaw():
+    from controllers.rotations import R_from_quat_wxyz, yaw_of, yaw_of_quat_wxyz
+
+    q = np.random.default_rng(0).normal(size=(20, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    np.testing.assert_allclose(yaw_of_quat_wxyz(*q.T), [yaw_of(R_from_quat_wxyz(*r)) for r in q], atol=1e-9)

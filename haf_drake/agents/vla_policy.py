@@ -114,10 +114,10 @@ class ChunkedVLAPolicy(TaskPolicy):
         actions = self.hands.names if self.hands else [c.name for c in robot.spec.channels]
         self.base = None
         if ckpt.base_space(meta) == "goal":
-            from controllers.base_goal import GOAL_NAMES, VELOCITY_NAMES, BaseGoalTracker
+            from controllers.base_goal import VELOCITY_NAMES, BaseGoalTracker, goal_names
 
             self.base = BaseGoalTracker(COMMAND_PERIOD)
-            actions = [GOAL_NAMES[VELOCITY_NAMES.index(n)] if n in VELOCITY_NAMES else n for n in actions]
+            actions = goal_names(actions)
             self.move_index = [layout.index(n) for n in (*VELOCITY_NAMES, "walk")]
         names = {"state": proprio_names(robot) + oracle, "actions": actions}
         if self.policy is None:
