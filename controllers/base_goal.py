@@ -189,6 +189,18 @@ class BaseGoalTracker:
         return float(v[0]), float(v[1]), wz, 1.0
 
 
+def lift_to_walking_speed(velocity: np.ndarray, walk: float, speed: float) -> np.ndarray:
+    """A velocity-space move command (vx, vy, yaw_rate) with the walk flag on whose largest
+    entry is under `speed` scaled up to it (direction kept); others unchanged. The expert never
+    walks slower than 0.029 (m/s or rad/s) and the gait stands below its 0.02 threshold, so a
+    learned walk that decelerates under it would end early."""
+    v = np.asarray(velocity, float)
+    largest = float(np.abs(v).max())
+    if walk < 0.5 or not 0.0 < largest < speed:
+        return v.copy()
+    return v * (speed / largest)
+
+
 POSES_KEY = "observation.privileged.object_poses"
 STATE_KEY = "observation.state"
 

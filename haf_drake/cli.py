@@ -88,14 +88,14 @@ def cmd_sim_task(args) -> int:
     seeds = args.seeds or [args.seed]
     # bad input fails before any simulation
     make_policy(args.policy, 0, latency=args.latency, steer=args.steer, samples=args.samples,
-                coherent=args.coherent, guidance=args.guidance, guide=args.guide)
+                coherent=args.coherent, guidance=args.guidance, guide=args.guide, min_walk_speed=args.min_walk_speed)
     runs = []
     for seed in seeds:
         cfg = RolloutConfig(args.task, seed, ood=args.ood, policy=args.policy, noise=args.noise,
                             robot=args.robot or DEFAULT_ROBOT, duration=args.duration, record_html=args.record,
                             steer=args.steer, latency=args.latency, qp_solver=args.qp_solver or "osqp",
                             samples=args.samples, coherent=args.coherent, guidance=args.guidance,
-                            guide=args.guide)
+                            guide=args.guide, min_walk_speed=args.min_walk_speed)
         runs.append(rollout_worker(cfg))
     if len(runs) == 1:
         r = dict(runs[0])
@@ -114,7 +114,8 @@ def cmd_sim_task(args) -> int:
 TASK_ONLY = {"--policy": ("policy", "scripted"), "--ood": ("ood", False), "--noise": ("noise", 0.0),
              "--steer": ("steer", None), "--latency": ("latency", "none"),
              "--samples": ("samples", 1), "--coherent": ("coherent", 0),
-             "--guidance": ("guidance", 1.0), "--guide": ("guide", None)}      # option: (attribute, default)
+             "--guidance": ("guidance", 1.0), "--guide": ("guide", None),
+             "--min-walk-speed": ("min_walk_speed", 0.0)}      # option: (attribute, default)
 
 
 def cmd_sim(args) -> int:
@@ -270,7 +271,7 @@ def cmd_eval(args) -> int:
                          workers=args.workers, backend=resolve_backend(args), ray_address=args.ray_address,
                          steer=args.steer, latency=args.latency, qp_solver=args.qp_solver, execute=args.execute,
                          duration=args.duration, samples=args.samples, coherent=args.coherent, blind=args.blind,
-                         guidance=args.guidance, guide=args.guide,
+                         guidance=args.guidance, guide=args.guide, min_walk_speed=args.min_walk_speed,
                          on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
     rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or []),
              "reach_follows": _follows(v.get("reach_compensation"))}
@@ -373,6 +374,10 @@ def _vla_args(p) -> None:
     p.add_argument("--guide", metavar="GROUPS",
                    help="with --guidance: guide only these action groups (move, head, waist, manip; joined by +, "
                         "e.g. move: the base motion and squat); default: all")
+    p.add_argument("--min-walk-speed", type=t.real(0.0), default=0.0, metavar="M_PER_S",
+                   help="VLA policies: with the walk flag on, a move command whose largest of |vx|, |vy|, "
+                        "|yaw_rate| is under this is scaled up to it (the gait stands below 0.02; the expert "
+                        "never walks below 0.029; e.g. 0.04); default: 0, off")
     p.add_argument("--steer", metavar="STEER_RUN",
                    help="haf:RUN / flow:RUN: steer the VLA with this `haf-drake steer` run")
     p.add_argument("--latency", default="none", type=t.latency,
@@ -593,7 +598,7 @@ def cmd_train(args) -> int:
     import torch
 
     from policies import checkpoint as ckpt
-    from policies.factory import build_policy, haf_from_flow, with_extra_state, with_image_size
+    from policies.factory import build_policy, haf_from_flow, with_continuous_state, with_extra_state, with_image_size
     from policies.layout import ActionLayout
     from policies.train import TrainConfig, held_out_episodes, split_dataset, train
 
@@ -610,6 +615,8 @@ def cmd_train(args) -> int:
         if ckpt.arm_space(meta) != args.arm_space:
             raise ValueError(f"--init {args.init} has arm space {ckpt.arm_space(meta)!r}, not --arm-space "
                              f"{args.arm_space}")
+    if args.continuous_state and args.policy == "act":
+        raise ValueError("--continuous-state is a setting of the flow VLAs' state tokens; ACT has none")
     if args.aux_oracle and (args.oracle or args.policy != "flow"):
         raise ValueError("--aux-oracle trains a single-stage vision model (--policy flow, without --oracle) "
                          "to see what the oracle numbers say")
@@ -638,6 +645,8 @@ def cmd_train(args) -> int:
             base = with_extra_state(base, sum(added.values()), seed=args.seed)
         if args.image_size is not None and args.image_size != base.config.image_size:
             base = with_image_size(base, args.image_size)   # fine-tuned at another resolution
+        if args.continuous_state and not base.config.state_continuous:
+            base = with_continuous_state(base)
         model = haf_from_flow(base, args.policy) if args.policy.startswith("haf") else base
         if not args.renormalize:      # fine-tuning keeps the units the base model was trained in
             kept = base_ckpt.normalizer.extended("state", normalizer) if added else base_ckpt.normalizer
@@ -647,6 +656,8 @@ def cmd_train(args) -> int:
             normalizer = kept
     else:
         sizes = {} if args.image_size is None else {"image_size": args.image_size}
+        if args.continuous_state:
+            sizes["state_continuous"] = True
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
                              language=args.language, **sizes)
     if args.ignore_state:
@@ -693,6 +704,7 @@ def cmd_train(args) -> int:
     summary["normalizer_from"] = args.init if args.init and not args.renormalize else "training episodes"
     summary["data"], summary["init"] = list(args.data), args.init       # what the run was trained from
     summary["image_size"] = model.config.image_size
+    summary["continuous_state"] = bool(getattr(model.config, "state_continuous", False))
     print_table({"policy": args.policy, "episodes": len(ds.episodes), "held_out_episodes": len(held),
                  "samples": len(ds), **{k: v for k, v in summary.items() if k != "val_episodes"}},
                 title=f"train {args.policy} -> {args.out}")
@@ -821,6 +833,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="state entries the model never sees (normalized to zero in training and in the closed loop, "
                         "through the checkpoint's statistics), comma separated, e.g. base_vx,base_vy,base_yaw_rate: "
                         "the measured velocity a goal-space model would read the distance left from; default: none")
+    p.add_argument("--continuous-state", action="store_true",
+                   help="state tokens also carry their values continuously (a learned direction per entry times "
+                        "the value, beside the 256-bin lookup, which reads nearby values as unrelated); with --init "
+                        "the directions start at zero (single-stage flow); default: off")
     p.add_argument("--grasp-focus", type=t.positive, default=1.0, metavar="W",
                    help="draw the decisions of the 3 s before and 0.25 s after each gripper switch (the "
                         "reach, close and release, about 1/6 of the frames) W times as often; default: 1")

@@ -173,14 +173,22 @@ class ImageEncoder(nn.Module):
 
 
 class StateTokenizer(nn.Module):
-    """Normalized proprio (B,S) -> S tokens: 256-bin embedding + per-dimension embedding."""
+    """Normalized proprio (B,S) -> S tokens: 256-bin embedding + per-dimension embedding, and
+    with `continuous` the clipped value times a learned per-dimension direction (zero at first),
+    so that nearby values read alike; the bins alone learn each value's token on its own."""
 
-    def __init__(self, state_dim: int, bins: int, value_range: float, width: int):
+    def __init__(self, state_dim: int, bins: int, value_range: float, width: int, continuous: bool = False):
         super().__init__()
         self.bins, self.range = bins, value_range
         self.bin_embed = nn.Embedding(bins, width)
         self.dim_embed = nn.Parameter(torch.randn(state_dim, width) * 0.02)
         nn.init.normal_(self.bin_embed.weight, std=0.02)
+        self.value_embed = nn.Parameter(torch.zeros(state_dim, width)) if continuous else None
+
+    def make_continuous(self) -> None:
+        """Add the continuous value directions (zero: the tokens are unchanged until trained)."""
+        if self.value_embed is None:
+            self.value_embed = nn.Parameter(torch.zeros_like(self.dim_embed))
 
     def discretize(self, state: torch.Tensor) -> torch.Tensor:
         r = self.range
@@ -188,7 +196,10 @@ class StateTokenizer(nn.Module):
         return idx
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
-        return self.bin_embed(self.discretize(state)) + self.dim_embed
+        tokens = self.bin_embed(self.discretize(state)) + self.dim_embed
+        if self.value_embed is not None:
+            tokens = tokens + state.clamp(-self.range, self.range).unsqueeze(-1) * self.value_embed
+        return tokens
 
 
 def as_batch_obs(obs: Obs, device: torch.device | str = "cpu") -> dict[str, Any]:
@@ -230,7 +241,8 @@ class PrefixEncoder(nn.Module):
         self.image = ImageEncoder(cfg.image_size, cfg.image_downsamples, cfg.image_channels,
                                   cfg.width)
         self.text = TextEncoder(cfg.language, cfg.width, cfg.vocab_size, cfg.max_text_tokens)
-        self.state = StateTokenizer(state_dim, cfg.state_bins, cfg.state_range, cfg.width)
+        self.state = StateTokenizer(state_dim, cfg.state_bins, cfg.state_range, cfg.width,
+                                    continuous=cfg.state_continuous)
         self.type_embed = nn.Parameter(torch.zeros(3, cfg.width))  # image, text, state
         self.vision = nn.ModuleList(  # image-only blocks before the joint prefix (SigLIP's role)
             PrefixBlock(cfg.width, cfg.heads, self.head_dim, cfg.mlp_ratio)

@@ -56,6 +56,7 @@ class FlowVLAConfig(_ConfigIO):
     max_text_tokens: int = 24   # covers every task instruction (19 MiniLM word pieces at most)
     state_bins: int = 256
     state_range: float = 3.0          # normalized state clipped to +-range before binning
+    state_continuous: bool = False    # each state token also carries its value along a learned direction
     time_distribution: str = "uniform"
     beta_a: float = 1.5
     beta_b: float = 1.0

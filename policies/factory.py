@@ -78,6 +78,9 @@ def with_extra_state(flow_model: nn.Module, extra_dims: int, seed: int = 0) -> n
     g = torch.Generator().manual_seed(seed)
     new = torch.randn(extra_dims, old.shape[1], generator=g) * 0.02
     backbone.state.dim_embed = nn.Parameter(torch.cat([old.detach(), new.to(old)]))
+    value = backbone.state.value_embed
+    if value is not None:                         # continuous tokens: the new ones start at zero
+        backbone.state.value_embed = nn.Parameter(torch.cat([value.detach(), torch.zeros_like(new).to(value)]))
     backbone.state_dim += extra_dims
     flow_model.state_dim += extra_dims
     return flow_model
@@ -109,6 +112,18 @@ def with_aux_head(flow_model: nn.Module, mean, std, weight: float, seed: int = 0
         flow_model.aux_head.mean.copy_(mean)
         flow_model.aux_head.std.copy_(std)
     flow_model.config = cfg.replace(aux_dims=len(mean), aux_weight=float(weight))
+    return flow_model
+
+
+def with_continuous_state(flow_model: nn.Module) -> nn.Module:
+    """The same single-stage flow VLA whose state tokens also carry their values continuously
+    (`StateTokenizer.make_continuous`: the new directions start at zero, so the fine-tuning starts
+    from the same function). Every trained weight is kept."""
+    if getattr(flow_model, "kind", None) != "flow":
+        raise ValueError(f"continuous state tokens need a single-stage flow model, got "
+                         f"{getattr(flow_model, 'kind', None)!r}")
+    flow_model.backbone.state.make_continuous()
+    flow_model.config = flow_model.config.replace(state_continuous=True)
     return flow_model
 
 

@@ -181,3 +181,13 @@ def test_a_goal_space_chunk_walks_talos_to_its_stance():
     # Stood within 5 cm of the goal, feet together (1.2 cm behind, 3.3 cm beside: the walk ends on
     # the filtered pelvis, as the expert's, and the stop steps bring it to the middle of the feet).
     assert np.linalg.norm(end - goal[:2]) < 0.05
+
+
+def test_a_walk_command_under_the_walking_speed_is_scaled_up_in_its_direction_only_while_walking():
+    from controllers.base_goal import lift_to_walking_speed
+
+    np.testing.assert_allclose(lift_to_walking_speed(np.array([0.01, -0.005, 0.002]), 1.0, 0.04), [0.04, -0.02, 0.008])
+    np.testing.assert_array_equal(lift_to_walking_speed(np.array([0.01, 0.0, 0.0]), 0.0, 0.04), [0.01, 0.0, 0.0])
+    np.testing.assert_array_equal(lift_to_walking_speed(np.array([0.0, 0.0, 0.05]), 1.0, 0.04), [0.0, 0.0, 0.05])
+    np.testing.assert_array_equal(lift_to_walking_speed(np.zeros(3), 1.0, 0.04), np.zeros(3))   # no direction
+    assert np.isnan(lift_to_walking_speed(np.array([np.nan, 0.0, 0.0]), 1.0, 0.04)).any()      # the QP's guard

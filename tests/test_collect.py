@@ -119,9 +119,10 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     # weights and the other channels' statistics are kept (those three take the data's:
     # test_base_goal.py).
     goal_run = tmp_path / "goal"
-    assert main(["train", "--policy", "flow", "--base-space", "goal", "--init", str(run), "--data", str(out),
-                 "--out", str(goal_run), "--steps", "1", "--batch-size", "4"]) == 0
+    assert main(["train", "--policy", "flow", "--base-space", "goal", "--continuous-state", "--init", str(run),
+                 "--data", str(out), "--out", str(goal_run), "--steps", "1", "--batch-size", "4"]) == 0
     goal_ckpt, base_ckpt = ckpt.load(goal_run), ckpt.load(run)
+    assert goal_ckpt.model.config.state_continuous and not base_ckpt.model.config.state_continuous
     assert ckpt.base_space(goal_ckpt.meta) == "goal" and ckpt.base_space(base_ckpt.meta) == "velocity"
     assert goal_ckpt.meta["channel_names"]["actions"][:5] == ["goal_x", "goal_y", "goal_yaw", "pelvis_height", "walk"]
     g, b = goal_ckpt.normalizer.stats["actions"], base_ckpt.normalizer.stats["actions"]
@@ -129,7 +130,9 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     # State entries hidden from the model ride in its statistics; an unknown one is named.
     blind_run = tmp_path / "novel"
     assert main(["train", "--policy", "flow", "--base-space", "goal", "--ignore-state", "base_vx,base_vy",
-                 "--data", str(out), "--out", str(blind_run), "--steps", "1", "--batch-size", "4"]) == 0
+                 "--continuous-state", "--data", str(out), "--out", str(blind_run), "--steps", "1",
+                 "--batch-size", "4"]) == 0
+    assert ckpt.load(blind_run).model.config.state_continuous                  # a new model built with them
     names = ckpt.read_meta(blind_run)["channel_names"]["state"]
     assert [names[i] for i in ckpt.load(blind_run).normalizer.unseen("state")] == ["base_vx", "base_vy"]
     capsys.readouterr()

@@ -239,3 +239,38 @@ def test_checkpoint_trained_on_other_channel_names_is_refused(tmp_path):
         run_task_episode("toy_storage", 0, make_policy(f"flow:{tmp_path / 'swapped'}", 0), duration=0.1)
     assert ckpt.read_meta(tmp_path / "same")["channel_names"]["state"] == names
     run_task_episode("toy_storage", 0, make_policy(f"flow:{tmp_path / 'same'}", 0), duration=0.1)
+
+
+class SlowingWalk(FakeLoaded):
+    """Move rows (vx, vy, yaw_rate, walk): a walk decelerating to 5 mm/s, then the flag down."""
+
+    kind, horizon = "flow", 60
+
+    def predict_chunk(self, image, state, instruction, previous=None):
+        self.last_latency_s = 0.0
+        vx = np.linspace(0.1, 0.005, self.horizon)
+        walk = (np.arange(self.horizon) < 50).astype(float)
+        return np.stack([vx, -0.25 * vx, np.zeros(self.horizon), walk], axis=1)
+
+
+def test_a_slow_learned_walk_is_lifted_above_the_gaits_threshold_until_its_flag_drops():
+    from types import SimpleNamespace
+
+    policy = ChunkedVLAPolicy("unused", execute=60, min_walk_speed=0.04)
+    policy.policy, policy.move_index, policy.base = SlowingWalk(0.0), [0, 1, 2, 3], None
+    policy.layout = SimpleNamespace(nominal=np.zeros(4))
+    policy.chunk, policy.index, policy.pending, policy.hold, policy.joint_channels = None, 0, None, np.zeros(4), [0]
+    played = np.array([policy.act(SimpleNamespace(tick=k, image=np.zeros((4, 4, 3), np.uint8), state=np.zeros(3),
+                                                  instruction="x")) for k in range(60)])
+    planned = SlowingWalk(0.0).predict_chunk(None, None, None)
+    walking = planned[:, 3] == 1
+    assert np.all(played[walking, 0] >= 0.04 - 1e-12) and planned[49, 0] < 0.025  # the slow end, lifted
+    np.testing.assert_allclose(played[:, 1] / played[:, 0], -0.25)                # ... in its own direction
+    fast = planned[:, 0] > 0.04
+    np.testing.assert_array_equal(played[fast], planned[fast])                      # faster walks untouched
+    np.testing.assert_array_equal(played[~walking], planned[~walking])              # and a dropped flag
+    assert policy.episode_stats()["min_walk_speed"] == 0.04
+    with pytest.raises(ValueError, match="min_walk_speed -1"):
+        ChunkedVLAPolicy("unused", min_walk_speed=-1.0)
+    with pytest.raises(ValueError, match="setting of a VLA"):
+        make_policy("scripted", 0, min_walk_speed=0.04)

@@ -19,12 +19,13 @@ def check_steer(policy: str, steer: str | None) -> None:
 def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none",
                 steer: str | None = None, execute: int = 40, samples: int = 1, coherent: int = 0,
                 stance_noise: float = 0.0, blind: bool = False, restep: bool = False, guidance: float = 1.0,
-                guide: str | None = None):
+                guide: str | None = None, min_walk_speed: float = 0.0):
     """Policy by name: `scripted` (the privileged expert; `noise`, `stance_noise` and `restep` are its)
     or `KIND:RUN` (a trained checkpoint folder; the kind is checked against the checkpoint's
     model), optionally steered by the agent of a `haf-drake steer` run; `blind`: a VLA sees a grey
     image instead of its camera's (for oracle-perception checkpoints); `guidance` w > 1: a flow VLA's
-    samples follow classifier-free guidance on its image, on the action groups `guide` (None: all)."""
+    samples follow classifier-free guidance on its image, on the action groups `guide` (None: all);
+    `min_walk_speed` > 0: a VLA's slow walk commands are lifted to that speed (m/s)."""
     check_steer(name, steer)
     if (stance_noise or restep) and name != "scripted":
         raise ValueError(f"stance noise and restep are settings of the scripted expert, not of {name!r}")
@@ -32,6 +33,8 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
         raise ValueError(f"blind is a setting of a flow or HAF VLA (an oracle-perception one), not of {name!r}")
     if (guidance != 1.0 or guide is not None) and not name.startswith("flow:"):
         raise ValueError(f"guidance is a setting of a single-stage flow VLA, not of {name!r}")
+    if min_walk_speed and not name.startswith(("flow:", "haf:", "act:")):
+        raise ValueError(f"min_walk_speed is a setting of a VLA's closed loop, not of {name!r}")
     if blind and steer is not None:
         raise ValueError("blind: a steered policy plays the VLA as it was steered, with its camera")
     if name == "scripted":
@@ -63,5 +66,6 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
         if samples != 1 and kind == "act":
             raise ValueError(f"--samples {samples}: an ACT model samples no noise (give 1)")
         return ChunkedVLAPolicy(run, kind=kind, latency=latency, seed=seed, execute=execute, samples=samples,
-                                coherent=coherent, blind=blind, guidance=guidance, guide=guide)
+                                coherent=coherent, blind=blind, guidance=guidance, guide=guide,
+                                min_walk_speed=min_walk_speed)
     raise ValueError(f"unknown policy {name!r}; valid: {', '.join(POLICY_KINDS)}")

@@ -68,7 +68,8 @@ class ChunkedVLAPolicy(TaskPolicy):
 
     def __init__(self, run: str, *, kind: str | None = None, execute: int = 40, latency: str | float = "none",
                  seed: int = 0, num_steps: int | None = None, policy=None, samples: int = 1, coherent: int = 0,
-                 blind: bool = False, guidance: float = 1.0, guide: str | None = None):
+                 blind: bool = False, guidance: float = 1.0, guide: str | None = None,
+                 min_walk_speed: float = 0.0):
         from policies.runtime import check_samples
 
         if execute < 1:
@@ -79,6 +80,9 @@ class ChunkedVLAPolicy(TaskPolicy):
         self.blind = blind                        # a grey image in place of the camera's
         self.guidance = guidance                  # classifier-free guidance weight on the image (1: none)
         self.guide = guide                        # ... on these action groups ("move", "move+head"; None: all)
+        if not (math.isfinite(min_walk_speed) and min_walk_speed >= 0):
+            raise ValueError(f"min_walk_speed {min_walk_speed}: expected m/s >= 0")
+        self.min_walk_speed = min_walk_speed      # velocity-space walks lifted to this speed (0: off)
         if blind:
             from policies import checkpoint as ckpt
 
@@ -112,13 +116,16 @@ class ChunkedVLAPolicy(TaskPolicy):
         expect = ActionLayout(self.hands.group_slices() if self.hands else robot.spec.group_slices())
         oracle = list(ORACLE_NAMES) if ORACLE_KEY in ckpt.state_features(meta) else []
         actions = self.hands.names if self.hands else [c.name for c in robot.spec.channels]
-        self.base = None
-        if ckpt.base_space(meta) == "goal":
-            from controllers.base_goal import VELOCITY_NAMES, BaseGoalTracker, goal_names
+        from controllers.base_goal import VELOCITY_NAMES, BaseGoalTracker, goal_names
 
+        self.base = None
+        self.move_index = [layout.index(n) for n in (*VELOCITY_NAMES, "walk")]
+        if ckpt.base_space(meta) == "goal":
+            if self.min_walk_speed:
+                raise ValueError(f"min_walk_speed: {self.run} learned its base as goals, which its tracker walks "
+                                 "to at the expert's speeds")
             self.base = BaseGoalTracker(COMMAND_PERIOD)
             actions = goal_names(actions)
-            self.move_index = [layout.index(n) for n in (*VELOCITY_NAMES, "walk")]
         names = {"state": proprio_names(robot) + oracle, "actions": actions}
         if self.policy is None:
             self.policy = LoadedPolicy(self.run, expect_layout=expect,
@@ -170,6 +177,11 @@ class ChunkedVLAPolicy(TaskPolicy):
         if self.base is not None:                              # the goal offset, walked to
             goal = self.hold[self.move_index]
             out[self.move_index] = self.base.command(goal[:3], float(goal[3]), fresh)
+        elif self.min_walk_speed:                              # a slow walk kept above the gait's threshold
+            from controllers.base_goal import lift_to_walking_speed
+
+            move = out[self.move_index]
+            out[self.move_index[:3]] = lift_to_walking_speed(move[:3], float(move[3]), self.min_walk_speed)
         self.executed.append(out.copy())
         return out
 
@@ -200,5 +212,5 @@ class ChunkedVLAPolicy(TaskPolicy):
         lat = np.asarray(self.latencies_s)
         return {"chunks": len(lat), "latency_ms_mean": 1e3 * float(lat.mean()) if len(lat) else None,
                 "oracle_perception": self.oracle_perception, "arm_space": "hand" if self.hands else "joint",
-                "base_space": "goal" if self.base else "velocity",
+                "base_space": "goal" if self.base else "velocity", "min_walk_speed": self.min_walk_speed,
                 **command_jerk(np.asarray(self.executed), self.joint_channels)}

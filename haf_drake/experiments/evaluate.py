@@ -21,16 +21,16 @@ from .rollouts import RolloutConfig, rollout_worker
 log = logging.getLogger(__name__)
 # what rows from before a setting was recorded were made with
 ROW_DEFAULTS = {"latency": "none", "qp_solver": "osqp", "execute": 40, "samples": 1, "coherent": 0, "blind": False,
-                "guidance": 1.0, "guide": None}
+                "guidance": 1.0, "guide": None, "min_walk_speed": 0.0}
 
 
 def eval_recipe(policy: str, *, ood: bool, steer: str | None, latency: str | float, duration: float | None,
                 qp_solver: str, execute: int, samples: int, coherent: int, blind: bool = False,
-                guidance: float = 1.0, guide: str | None = None) -> Recipe:
+                guidance: float = 1.0, guide: str | None = None, min_walk_speed: float = 0.0) -> Recipe:
     """The settings an evaluation's rollouts share, under the names its rows record them."""
     return Recipe({"policy": policy, "ood": ood, "steer": steer, "latency": latency, "time_limit_s": duration,
                    "qp_solver": qp_solver, "execute": execute, "samples": samples, "coherent": coherent,
-                   "blind": blind, "guidance": guidance, "guide": guide},
+                   "blind": blind, "guidance": guidance, "guide": guide, "min_walk_speed": min_walk_speed},
                   defaults=ROW_DEFAULTS)
 
 
@@ -39,23 +39,24 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
              on_result=None, steer: str | None = None, latency: str | float = "none",
              finished: list[dict] | None = None, duration: float | None = None, qp_solver: str = "osqp",
              execute: int = 40, samples: int = 1, coherent: int = 0, blind: bool = False,
-             guidance: float = 1.0, guide: str | None = None) -> dict:
+             guidance: float = 1.0, guide: str | None = None, min_walk_speed: float = 0.0) -> dict:
     """Score `policy` on each task and seed (the paper's normalized milestone score).
     `finished`: rollouts of an interrupted run of the same evaluation; their seeds are not rerun.
     `duration`: episode time limit (s); default: each task's. `blind`: a VLA sees a grey image
     instead of its camera's (an oracle-perception checkpoint then acts on its oracle numbers).
     `guidance` w > 1: a flow VLA's samples follow classifier-free guidance on its image (on the action
-    groups `guide`, default all)."""
+    groups `guide`, default all). `min_walk_speed` > 0: a VLA's slow walk commands are lifted to it."""
     # a bad name, or a steer run for another VLA, fails here
     make_policy(policy, 0, steer=steer, execute=execute, samples=samples, coherent=coherent, blind=blind,
-                guidance=guidance, guide=guide)
+                guidance=guidance, guide=guide, min_walk_speed=min_walk_speed)
     configs = [RolloutConfig(t, s, ood=ood, policy=policy, robot=robot, steer=steer, latency=latency,
                              duration=duration, qp_solver=qp_solver, execute=execute, samples=samples,
-                             coherent=coherent, blind=blind, guidance=guidance, guide=guide)
+                             coherent=coherent, blind=blind, guidance=guidance, guide=guide,
+                             min_walk_speed=min_walk_speed)
                for t in tasks for s in seeds]
     recipe = eval_recipe(policy, ood=ood, steer=steer, latency=latency, duration=duration, qp_solver=qp_solver,
                          execute=execute, samples=samples, coherent=coherent, blind=blind, guidance=guidance,
-                         guide=guide)
+                         guide=guide, min_walk_speed=min_walk_speed)
     kept = [r for r in finished or [] if "error" not in r]
     same = [recipe.matches(r) for r in kept]
     done = {(r["task"], r["seed"]): r for r, ok in zip(kept, same) if ok}
@@ -95,7 +96,7 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
     average = float(np.mean([v["score"] for v in table.values()])) if table else 0.0
     return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "execute": execute,
             "samples": samples, "coherent": coherent, "blind": blind, "guidance": guidance,
-            "guide": guide, "qp_solver": qp_solver, "tasks": table,
+            "guide": guide, "min_walk_speed": min_walk_speed, "qp_solver": qp_solver, "tasks": table,
             "average_score": average, "rollouts": rollouts}
 
 

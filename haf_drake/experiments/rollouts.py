@@ -36,6 +36,7 @@ class RolloutConfig:
     blind: bool = False                 # VLA policies: a grey image in place of the camera's
     guidance: float = 1.0               # flow VLAs: classifier-free guidance weight on the image (1: none)
     guide: str | None = None            # ... on these action groups (None: all)
+    min_walk_speed: float = 0.0         # VLA policies: slow walk commands lifted to this speed (0: off)
 
 
 def rollout_worker(cfg: RolloutConfig) -> dict:
@@ -45,7 +46,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     if cfg.takeover_at is None:
         policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute, cfg.samples,
                              cfg.coherent, cfg.stance_noise, cfg.blind, cfg.restep, cfg.guidance,
-                             cfg.guide)
+                             cfg.guide, cfg.min_walk_speed)
     else:
         from ..agents.takeover import TakeoverPolicy
 
@@ -58,7 +59,8 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
                restep=cfg.restep,
                steer=cfg.steer, latency=cfg.latency,
                qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples, coherent=cfg.coherent,
-               blind=cfg.blind, guidance=cfg.guidance, guide=cfg.guide, time_limit_s=cfg.duration)
+               blind=cfg.blind, guidance=cfg.guidance, guide=cfg.guide, min_walk_speed=cfg.min_walk_speed,
+               time_limit_s=cfg.duration)
     out.update(policy.episode_stats())
     if policy.events is not None:
         out["expert_events"] = [[t, what, details] for t, what, details in policy.events]

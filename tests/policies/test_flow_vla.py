@@ -230,6 +230,44 @@ def test_a_new_image_size_resamples_the_position_grid_keeps_the_rest_and_round_t
         with_image_size(big, 60)
 
 
+def test_continuous_state_tokens_start_as_the_same_model_read_values_smoothly_and_round_trip(layout, tmp_path):
+    from policies import checkpoint as ckpt
+    from policies.backbone import StateTokenizer
+    from policies.factory import with_continuous_state, with_extra_state
+    from policies.normalize import compute_stats
+    from policies.synthetic import SyntheticChunkDataset
+
+    m = tiny_flow(layout)
+    obs = make_obs()
+    before = m.sample_actions(obs, generator=torch.Generator().manual_seed(3))
+    smooth = with_continuous_state(m)
+    assert smooth.config.state_continuous and smooth.backbone.state.value_embed.shape == (STATE_DIM, 32)
+    assert torch.equal(smooth.sample_actions(obs, generator=torch.Generator().manual_seed(3)), before)
+    batch = make_batch(layout)
+    smooth.train()
+    smooth.compute_loss(batch)[0].backward()
+    assert smooth.backbone.state.value_embed.grad.abs().sum() > 0        # trained from the first step
+    smooth.eval()
+    tok = StateTokenizer(1, 256, 3.0, 4, continuous=True)
+    with torch.no_grad():
+        tok.bin_embed.weight.zero_()
+        tok.value_embed.fill_(1.0)
+    x = torch.tensor([[0.1], [0.1 + 1e-3], [5.0]])
+    t = tok(x)
+    assert torch.allclose(t[1] - t[0], torch.full((1, 4), 1e-3), atol=1e-6)  # within one bin, still told apart
+    assert torch.allclose(t[2] - tok.dim_embed, torch.full((1, 4), 3.0))     # clipped to the range as the bins
+    wide = with_extra_state(smooth, 2, seed=1)
+    assert wide.backbone.state.value_embed.shape == (STATE_DIM + 2, 32)
+    assert not wide.backbone.state.value_embed[STATE_DIM:].any()
+    stats = compute_stats(SyntheticChunkDataset(layout, STATE_DIM, horizon=16, size=4))
+    fresh = with_continuous_state(tiny_flow(layout))
+    ckpt.save_checkpoint(tmp_path / "ck", fresh, stats, "talos", step=1)
+    back = ckpt.load(tmp_path / "ck").model
+    assert back.config.state_continuous
+    assert torch.equal(back.backbone.state.value_embed, fresh.backbone.state.value_embed)
+    assert tiny_flow(layout).backbone.state.value_embed is None                # off unless asked
+
+
 def test_a_normalizer_extended_keeps_its_units_and_takes_the_new_dims():
     import numpy as np
 
