@@ -598,7 +598,14 @@ def cmd_train(args) -> int:
     import torch
 
     from policies import checkpoint as ckpt
-    from policies.factory import build_policy, haf_from_flow, with_continuous_state, with_extra_state, with_image_size
+    from policies.factory import (
+        build_policy,
+        haf_from_flow,
+        with_continuous_state,
+        with_extra_state,
+        with_image_keypoints,
+        with_image_size,
+    )
     from policies.layout import ActionLayout
     from policies.train import TrainConfig, held_out_episodes, split_dataset, train
 
@@ -615,8 +622,8 @@ def cmd_train(args) -> int:
         if ckpt.arm_space(meta) != args.arm_space:
             raise ValueError(f"--init {args.init} has arm space {ckpt.arm_space(meta)!r}, not --arm-space "
                              f"{args.arm_space}")
-    if args.continuous_state and args.policy == "act":
-        raise ValueError("--continuous-state is a setting of the flow VLAs' state tokens; ACT has none")
+    if (args.continuous_state or args.image_keypoints) and args.policy == "act":
+        raise ValueError("--continuous-state and --image-keypoints are settings of the flow VLAs' tokens; ACT has none")
     if args.aux_oracle and (args.oracle or args.policy != "flow"):
         raise ValueError("--aux-oracle trains a single-stage vision model (--policy flow, without --oracle) "
                          "to see what the oracle numbers say")
@@ -647,6 +654,8 @@ def cmd_train(args) -> int:
             base = with_image_size(base, args.image_size)   # fine-tuned at another resolution
         if args.continuous_state and not base.config.state_continuous:
             base = with_continuous_state(base)
+        if args.image_keypoints and args.image_keypoints != base.config.image_keypoints:
+            base = with_image_keypoints(base, args.image_keypoints, seed=args.seed)
         model = haf_from_flow(base, args.policy) if args.policy.startswith("haf") else base
         if not args.renormalize:      # fine-tuning keeps the units the base model was trained in
             kept = base_ckpt.normalizer.extended("state", normalizer) if added else base_ckpt.normalizer
@@ -658,6 +667,8 @@ def cmd_train(args) -> int:
         sizes = {} if args.image_size is None else {"image_size": args.image_size}
         if args.continuous_state:
             sizes["state_continuous"] = True
+        if args.image_keypoints:
+            sizes["image_keypoints"] = args.image_keypoints
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
                              language=args.language, **sizes)
     if args.ignore_state:
@@ -705,6 +716,7 @@ def cmd_train(args) -> int:
     summary["data"], summary["init"] = list(args.data), args.init       # what the run was trained from
     summary["image_size"] = model.config.image_size
     summary["continuous_state"] = bool(getattr(model.config, "state_continuous", False))
+    summary["image_keypoints"] = int(getattr(model.config, "image_keypoints", 0))
     print_table({"policy": args.policy, "episodes": len(ds.episodes), "held_out_episodes": len(held),
                  "samples": len(ds), **{k: v for k, v in summary.items() if k != "val_episodes"}},
                 title=f"train {args.policy} -> {args.out}")
@@ -837,6 +849,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="state tokens also carry their values continuously (a learned direction per entry times "
                         "the value, beside the 256-bin lookup, which reads nearby values as unrelated); with --init "
                         "the directions start at zero (single-stage flow); default: off")
+    p.add_argument("--image-keypoints", type=t.integer(0), default=0, metavar="K",
+                   help="K soft-argmax keypoint tokens among the image tokens (expected image coordinates of K "
+                        "learned feature maps, finer than the token grid: Diffusion Policy's pooling); with --init "
+                        "they are added to the base model (single-stage flow); default: 0, none")
     p.add_argument("--grasp-focus", type=t.positive, default=1.0, metavar="W",
                    help="draw the decisions of the 3 s before and 0.25 s after each gripper switch (the "
                         "reach, close and release, about 1/6 of the frames) W times as often; default: 1")

@@ -146,10 +146,38 @@ class PrefixBlock(nn.Module):
         return h + self.mlp(self.norm2(h))
 
 
-class ImageEncoder(nn.Module):
-    """Small conv net from scratch: uint8 (B,H,W,3) -> tokens (B, N, width)."""
+class SpatialKeypoints(nn.Module):
+    """Soft-argmax keypoints (Levine et al. 2016; Diffusion Policy's image pooling): K feature
+    maps, each softmaxed over the image, give their expected image coordinates (x, y in [-1, 1]),
+    a position finer than the grid of tokens; each keypoint becomes a token (a linear map of its
+    coordinates, zero at first, plus the keypoint's own embedding)."""
 
-    def __init__(self, image_size: int, downsamples: int, channels: int, width: int):
+    def __init__(self, channels: int, count: int, width: int):
+        super().__init__()
+        self.maps = nn.Conv2d(channels, count, 1)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+        self.proj = nn.Linear(2, width)
+        nn.init.zeros_(self.proj.weight)
+        nn.init.zeros_(self.proj.bias)
+        self.embed = nn.Parameter(torch.randn(count, width) * 0.02)
+
+    def coordinates(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) features -> (B, K, 2) expected (x, y), -1 at the left / top edge."""
+        _, _, h, w = features.shape
+        weights = (self.maps(features).flatten(2) / self.log_temperature.exp()).softmax(-1)
+        gy, gx = torch.meshgrid(torch.linspace(-1, 1, h, device=features.device),
+                                torch.linspace(-1, 1, w, device=features.device), indexing="ij")
+        return weights @ torch.stack([gx.flatten(), gy.flatten()], -1)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.proj(self.coordinates(features)) + self.embed
+
+
+class ImageEncoder(nn.Module):
+    """Small conv net from scratch: uint8 (B,H,W,3) -> tokens (B, N, width): one per cell of the
+    last feature map, then (with `keypoints` K) K soft-argmax keypoints of the map one level finer."""
+
+    def __init__(self, image_size: int, downsamples: int, channels: int, width: int, keypoints: int = 0):
         super().__init__()
         layers, c_in = [], 3
         for _ in range(downsamples):
@@ -162,14 +190,30 @@ class ImageEncoder(nn.Module):
         self.num_tokens = side * side
         self.proj = nn.Linear(channels, width)
         self.pos = nn.Parameter(torch.randn(self.num_tokens, width) * 0.02)
+        self.keypoints = None
+        if keypoints:
+            self.add_keypoints(keypoints, channels, width)
+
+    def add_keypoints(self, count: int, channels: int, width: int) -> None:
+        """K keypoint tokens after the grid's (read from the finer map where there is one)."""
+        self.keypoints = SpatialKeypoints(channels, count, width)
+        blocks = len(self.net) // 3
+        self.keypoint_layer = 3 * (blocks - 1) - 1 if blocks >= 2 else len(self.net) - 1
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         x = image.permute(0, 3, 1, 2).float() / 127.5 - 1.0
         if x.shape[-1] != self.image_size or x.shape[-2] != self.image_size:
             x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear",
                               antialias=True, align_corners=False)
-        f = self.net(x).flatten(2).transpose(1, 2)
-        return self.proj(f) + self.pos
+        finer = None
+        for i, layer in enumerate(self.net):
+            x = layer(x)
+            if self.keypoints is not None and i == self.keypoint_layer:
+                finer = x
+        tokens = self.proj(x.flatten(2).transpose(1, 2)) + self.pos
+        if finer is None:
+            return tokens
+        return torch.cat([tokens, self.keypoints(finer)], dim=1)
 
 
 class StateTokenizer(nn.Module):
@@ -239,7 +283,7 @@ class PrefixEncoder(nn.Module):
         self.feature_dim = cfg.width
         self.state_dim = state_dim
         self.image = ImageEncoder(cfg.image_size, cfg.image_downsamples, cfg.image_channels,
-                                  cfg.width)
+                                  cfg.width, keypoints=cfg.image_keypoints)
         self.text = TextEncoder(cfg.language, cfg.width, cfg.vocab_size, cfg.max_text_tokens)
         self.state = StateTokenizer(state_dim, cfg.state_bins, cfg.state_range, cfg.width,
                                     continuous=cfg.state_continuous)

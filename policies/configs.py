@@ -51,6 +51,7 @@ class FlowVLAConfig(_ConfigIO):
     mlp_ratio: float = 2.0            # prefix (and vision tower) MLP ratio
     expert_mlp_ratio: float | None = None  # action expert MLP ratio (None: mlp_ratio)
     vision_layers: int = 0            # ViT-style blocks over the image tokens (SigLIP's role)
+    image_keypoints: int = 0          # soft-argmax keypoint tokens after the image grid's (0: none)
     language: str = "learned"         # learned | minilm | auto (resolve before building)
     vocab_size: int = 1024
     max_text_tokens: int = 24   # covers every task instruction (19 MiniLM word pieces at most)

@@ -127,6 +127,23 @@ def with_continuous_state(flow_model: nn.Module) -> nn.Module:
     return flow_model
 
 
+def with_image_keypoints(flow_model: nn.Module, count: int, seed: int = 0) -> nn.Module:
+    """The same single-stage flow VLA with `count` soft-argmax keypoint tokens among its image
+    tokens (`backbone.SpatialKeypoints`: coordinates finer than the token grid; their linear map
+    starts at zero, so at first each is a constant token). Every trained weight is kept."""
+    if getattr(flow_model, "kind", None) != "flow":
+        raise ValueError(f"keypoint tokens need a single-stage flow model, got {getattr(flow_model, 'kind', None)!r}")
+    cfg = flow_model.config
+    if count < 1 or cfg.image_keypoints:
+        raise ValueError(f"keypoints: {count} asked, the model has {cfg.image_keypoints} (add them once, at least 1)")
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        flow_model.backbone.image.add_keypoints(count, cfg.image_channels, cfg.width)
+    flow_model.backbone.image.to(flow_model.device)
+    flow_model.config = cfg.replace(image_keypoints=count)
+    return flow_model
+
+
 def with_image_size(flow_model: nn.Module, image_size: int) -> nn.Module:
     """The same single-stage flow VLA at another input resolution: the conv weights kept, the
     image tokens' position embeddings resampled bicubically to the new token grid (as a ViT is

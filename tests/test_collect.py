@@ -123,6 +123,10 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
                  "--data", str(out), "--out", str(goal_run), "--steps", "1", "--batch-size", "4"]) == 0
     goal_ckpt, base_ckpt = ckpt.load(goal_run), ckpt.load(run)
     assert goal_ckpt.model.config.state_continuous and not base_ckpt.model.config.state_continuous
+    assert main(["train", "--policy", "flow", "--image-keypoints", "2", "--init", str(goal_run), "--base-space",
+                 "goal", "--data", str(out), "--out", str(tmp_path / "keypoints"), "--steps", "1",
+                 "--batch-size", "4"]) == 0                                       # added to a trained model
+    assert ckpt.load(tmp_path / "keypoints").model.config.image_keypoints == 2
     assert ckpt.base_space(goal_ckpt.meta) == "goal" and ckpt.base_space(base_ckpt.meta) == "velocity"
     assert goal_ckpt.meta["channel_names"]["actions"][:5] == ["goal_x", "goal_y", "goal_yaw", "pelvis_height", "walk"]
     g, b = goal_ckpt.normalizer.stats["actions"], base_ckpt.normalizer.stats["actions"]
@@ -130,9 +134,10 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     # State entries hidden from the model ride in its statistics; an unknown one is named.
     blind_run = tmp_path / "novel"
     assert main(["train", "--policy", "flow", "--base-space", "goal", "--ignore-state", "base_vx,base_vy",
-                 "--continuous-state", "--data", str(out), "--out", str(blind_run), "--steps", "1",
-                 "--batch-size", "4"]) == 0
-    assert ckpt.load(blind_run).model.config.state_continuous                  # a new model built with them
+                 "--continuous-state", "--image-keypoints", "2", "--data", str(out), "--out", str(blind_run),
+                 "--steps", "1", "--batch-size", "4"]) == 0
+    built = ckpt.load(blind_run).model.config                                    # a new model built with both
+    assert built.state_continuous and built.image_keypoints == 2
     names = ckpt.read_meta(blind_run)["channel_names"]["state"]
     assert [names[i] for i in ckpt.load(blind_run).normalizer.unseen("state")] == ["base_vx", "base_vy"]
     capsys.readouterr()

@@ -268,6 +268,51 @@ def test_continuous_state_tokens_start_as_the_same_model_read_values_smoothly_an
     assert tiny_flow(layout).backbone.state.value_embed is None                # off unless asked
 
 
+def test_keypoints_find_a_bright_cell_finer_than_the_grid_and_ride_in_the_checkpoint(layout, tmp_path):
+    from policies import checkpoint as ckpt
+    from policies.backbone import SpatialKeypoints
+    from policies.factory import with_image_keypoints
+    from policies.normalize import compute_stats
+    from policies.synthetic import SyntheticChunkDataset
+
+    kp = SpatialKeypoints(1, 1, 4)
+    with torch.no_grad():
+        kp.maps.weight.fill_(1.0)
+        kp.maps.bias.zero_()
+        kp.log_temperature.fill_(-3.0)                       # sharp: the argmax
+    f = torch.zeros(1, 1, 16, 16)
+    f[0, 0, 3, 12] = 5.0                                     # row 3, column 12 of 16
+    xy = kp.coordinates(f)[0, 0]
+    assert torch.allclose(xy, torch.tensor([-1 + 2 * 12 / 15, -1 + 2 * 3 / 15]), atol=1e-3)
+    assert torch.equal(kp(f), kp.embed.expand(1, 1, 4))       # the coordinates' map starts at zero
+
+    m = tiny_flow(layout)
+    trained = {k: v.clone() for k, v in m.state_dict().items()}
+    grid = m.backbone.image.num_tokens
+    seen = with_image_keypoints(m, 4, seed=1)
+    assert seen.config.image_keypoints == 4 and all(torch.equal(v, trained[k]) for k, v in seen.state_dict().items()
+                                                    if k in trained)
+    obs = make_obs()
+    assert seen.backbone.image(obs["image"]).shape == (3, grid + 4, 32)   # from the 8 x 8 map of the 32 px image
+    batch = make_batch(layout)
+    seen.train()
+    for _ in range(2):                                       # the first step opens the coordinates' map
+        seen.zero_grad()
+        seen.compute_loss(batch)[0].backward()
+        with torch.no_grad():
+            for p in seen.parameters():
+                if p.grad is not None:
+                    p -= 1e-2 * p.grad
+    assert seen.backbone.image.keypoints.maps.weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="add them once"):
+        with_image_keypoints(seen, 4)
+    stats = compute_stats(SyntheticChunkDataset(layout, STATE_DIM, horizon=16, size=4))
+    ckpt.save_checkpoint(tmp_path / "ck", seen.eval(), stats, "talos", step=1)
+    back = ckpt.load(tmp_path / "ck").model
+    assert back.config.image_keypoints == 4
+    assert torch.allclose(back.backbone.image(obs["image"]), seen.backbone.image(obs["image"]))
+
+
 def test_a_normalizer_extended_keeps_its_units_and_takes_the_new_dims():
     import numpy as np
 
