@@ -607,7 +607,7 @@ def cmd_train(args) -> int:
         with_image_size,
     )
     from policies.layout import ActionLayout
-    from policies.train import TrainConfig, held_out_episodes, split_dataset, train
+    from policies.train import TrainConfig, group_channel_weights, held_out_episodes, split_dataset, train
 
     from .sim.robots import load_robot_spec
 
@@ -634,8 +634,9 @@ def cmd_train(args) -> int:
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
                       warmup_steps=min(100, max(1, args.steps // 10)), val_episodes=args.val_episodes,
                       augment=not args.no_augment, grasp_focus=args.grasp_focus, stop_focus=args.stop_focus,
-                      image_dropout=args.image_dropout,
+                      image_dropout=args.image_dropout, group_weights=args.loss_weight,
                       val_every=max(1, min(200, args.steps // 5)), checkpoint_every=max(1, min(500, args.steps // 2)))
+    group_channel_weights(layout, cfg.group_weights)        # refuses an unknown group before any loading
     # Validation holds out whole episodes; the statistics come from the training episodes only.
     train_ds, val_ds = split_dataset(ds, cfg.val_fraction, cfg.seed, cfg.val_episodes)
     normalizer = ds.compute_normalizer(train_ds.indices)
@@ -717,6 +718,7 @@ def cmd_train(args) -> int:
     summary["image_size"] = model.config.image_size
     summary["continuous_state"] = bool(getattr(model.config, "state_continuous", False))
     summary["image_keypoints"] = int(getattr(model.config, "image_keypoints", 0))
+    summary["loss_weights"] = dict(cfg.group_weights)
     print_table({"policy": args.policy, "episodes": len(ds.episodes), "held_out_episodes": len(held),
                  "samples": len(ds), **{k: v for k, v in summary.items() if k != "val_episodes"}},
                 title=f"train {args.policy} -> {args.out}")
@@ -860,6 +862,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw the decisions of the 3 s before and 0.25 s after each stop of the walk (the end of "
                         "the approach) W times as often, in the episodes whose base motion is trained; with "
                         "--grasp-focus, an item both weight gets the larger weight; default: 1")
+    p.add_argument("--loss-weight", type=t.weights, default=(), metavar="GROUP=W",
+                   help="weight the flow (or ACT) loss of an action group's channels W times the others', e.g. "
+                        "move=4 (the base: velocities, walk flag, pelvis height), comma separated; every model "
+                        "kind; validation loss stays unweighted; default: all 1")
     p.add_argument("--skip-noisy-stops", action="store_true",
                    help="in episodes collected with --stance-noise (without --restep), train no base motion ("
                         + ", ".join(BASE_MOTION) + "): their stops are off by design, the reach from there is "

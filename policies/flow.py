@@ -72,9 +72,17 @@ def masked_flow_loss(velocity: torch.Tensor, target: torch.Tensor,
 
 
 def loss_masks(batch, device) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-    """A batch's "action_mask" (B,H) and "channel_mask" (B,D) on `device` (None where absent)."""
-    return tuple(None if batch.get(k) is None else torch.as_tensor(batch[k]).to(device)
-                 for k in ("action_mask", "channel_mask"))
+    """A batch's "action_mask" (B,H) and "channel_mask" (B,D) on `device` (None where absent);
+    a "channel_weight" (D,) (the training loop's per-group loss weights) multiplies the channel
+    mask, which then weights each channel's error in :func:`masked_mean`."""
+    steps, channels = (None if batch.get(k) is None else torch.as_tensor(batch[k]).to(device)
+                       for k in ("action_mask", "channel_mask"))
+    weight = batch.get("channel_weight")
+    if weight is not None:
+        weight = torch.as_tensor(weight, dtype=torch.float32).to(device)
+        rows = len(batch["actions"])
+        channels = weight.expand(rows, -1) if channels is None else channels.to(weight.dtype) * weight
+    return steps, channels
 
 
 def euler_integrate(velocity_fn: VelocityFn, x0: torch.Tensor, num_steps: int,

@@ -45,6 +45,7 @@ class TrainConfig:
     image_dropout: float = 0.0        # fraction of training images replaced by grey (oracle variants)
     grasp_focus: float = 1.0          # recorded: the weight of grasp decisions in the passed item_weights
     stop_focus: float = 1.0           # recorded: the weight of the decisions before each stop of the walk
+    group_weights: tuple[tuple[str, float], ...] = ()   # loss weight per action group, e.g. (("move", 4.0),)
     val_every: int = 200
     val_batches: int = 4
     checkpoint_every: int = 500
@@ -56,6 +57,22 @@ class TrainConfig:
     tensorboard: bool = True
     progress: bool = True
     device: str = "cpu"
+
+
+def group_channel_weights(layout, group_weights) -> torch.Tensor:
+    """The (D,) loss weight of every action channel: its group's weight in `group_weights`
+    (name, weight) pairs, 1 for the groups not named. Unknown groups and weights that are not
+    positive and finite are refused."""
+    w = torch.ones(layout.dim)
+    for name, weight in group_weights:
+        if name not in layout.groups:
+            raise ValueError(f"unknown action group {name!r} for a loss weight; the groups are "
+                             f"{', '.join(layout.groups)}")
+        if not (math.isfinite(weight) and weight > 0):
+            raise ValueError(f"the loss weight of group {name!r} must be positive and finite, got {weight}")
+        a, b = layout.groups[name]
+        w[a:b] = float(weight)
+    return w
 
 
 def lr_factor(step: int, cfg: TrainConfig) -> float:
@@ -283,6 +300,7 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
         return p
 
     augment = AugmentConfig() if cfg.augment else None
+    channel_weight = group_channel_weights(model.layout, cfg.group_weights) if cfg.group_weights else None
     while step < cfg.steps and not stopped_early:
         batch = next(batches)
         if augment is not None and torch.is_tensor(batch.get("image")):
@@ -292,6 +310,8 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
             g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step + 11)
             batch["image"] = drop_images(batch["image"], cfg.image_dropout, g)
         batch = normalizer.normalize_batch(batch)
+        if channel_weight is not None:
+            batch["channel_weight"] = channel_weight
         loss, info = model.compute_loss(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()

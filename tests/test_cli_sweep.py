@@ -133,6 +133,8 @@ CASES = [
     (["train", "--policy", "flow", "--data", "{root}/a_dir", "--out", "{root}/r"], ["a_dir", "not a LeRobot dataset"]),
     ([*TRAIN, "--init", "{root}/ck_text"], ["ck_text/config.json"]),
     ([*TRAIN, "--aux-oracle", "0"], ["--aux-oracle", "'0'"]),
+    ([*TRAIN, "--loss-weight", "move"], ["--loss-weight", "'move'", "NAME=W"]),
+    ([*TRAIN, "--loss-weight", "move=-2"], ["--loss-weight", "W > 0"]),
     ([*TRAIN, "--aux-oracle", "0.5", "--oracle"], ["--aux-oracle", "without --oracle"]),
     (["train", "--policy", "haf", *TRAIN[3:], "--aux-oracle", "0.5"], ["--aux-oracle", "--policy flow"]),
     ([*TRAIN, "--init", "{root}/nowhere"], ["nowhere"]),

@@ -115,6 +115,23 @@ def window(text: str) -> tuple[float, float]:
     return a, b
 
 
+def weights(text: str) -> tuple[tuple[str, float], ...]:
+    """`NAME=W[,NAME=W...]` with each W positive and finite, e.g. `move=4`."""
+    pairs = []
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        name, eq, value = part.partition("=")
+        try:
+            w = float(value)
+        except ValueError:
+            w = float("nan")
+        if not eq or not name.strip() or not (math.isfinite(w) and w > 0):
+            _refuse(text, "expected NAME=W with W > 0, comma separated, e.g. move=4")
+        pairs.append((name.strip(), w))
+    if not pairs:
+        _refuse(text, "expected NAME=W with W > 0, comma separated, e.g. move=4")
+    return tuple(pairs)
+
+
 def checked(parse: Callable[[str], object]) -> Callable[[str], object]:
     """`parse` as an argparse type: its ValueError (a SpecError, an unknown name) becomes the
     option's error message."""

@@ -76,3 +76,36 @@ def test_lr_schedule_warmup_then_cosine():
     assert lr_factor(9, cfg) == pytest.approx(1.0)
     assert lr_factor(100, cfg) == pytest.approx(0.1)
     assert lr_factor(55, cfg) == pytest.approx(0.55)
+
+
+@pytest.mark.parametrize("kind", ["flow", "haf", "act"])
+def test_group_loss_weights_weight_each_channels_error_and_refuse_unknown_groups(kind, dataset, tmp_path):
+    from policy_helpers import make_batch
+
+    from policies.flow import loss_masks, masked_mean
+    from policies.train import group_channel_weights
+
+    layout = dataset.layout
+    w = group_channel_weights(layout, (("move", 4.0), ("head", 0.5)))
+    assert w[:5].tolist() == [4.0] * 5 and w[5:7].tolist() == [0.5] * 2 and w[7:].eq(1).all()
+    batch = make_batch(layout, batch=3)
+    batch["channel_mask"] = torch.ones(3, layout.dim, dtype=torch.bool)
+    batch["channel_mask"][0, :5] = False                       # a sample that trains no base motion
+    _, channels = loss_masks({**batch, "channel_weight": w}, "cpu")
+    err = torch.rand(3, 16, layout.dim)
+    hand = (err * channels[:, None]).sum() / (16 * channels.sum())
+    assert channels[0, :5].eq(0).all() and channels[1, :5].eq(4).all()   # the mask still masks
+    assert torch.isclose(masked_mean(err, None, channels), hand)
+    torch.manual_seed(0)
+    model = build_policy(kind, layout, STATE_DIM, "tiny")
+    plain = model.compute_loss(batch, generator=torch.Generator().manual_seed(3))[0]
+    same = model.compute_loss({**batch, "channel_weight": torch.ones(layout.dim)},
+                              generator=torch.Generator().manual_seed(3))[0]
+    moved = model.compute_loss({**batch, "channel_weight": w}, generator=torch.Generator().manual_seed(3))[0]
+    assert torch.isclose(plain, same) and not torch.isclose(plain, moved)
+    out = train(model, dataset, replace(FAST, steps=4, group_weights=(("move", 4.0),)), tmp_path)
+    assert out["step"] == 4 and torch.isfinite(torch.tensor(out["train_loss"]))
+    with pytest.raises(ValueError, match="unknown action group 'base'.*move, head, waist, manip"):
+        group_channel_weights(layout, (("base", 2.0),))
+    with pytest.raises(ValueError, match="positive and finite"):
+        group_channel_weights(layout, (("move", float("nan")),))
