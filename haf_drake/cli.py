@@ -624,6 +624,8 @@ def cmd_train(args) -> int:
                              f"{args.arm_space}")
     if (args.continuous_state or args.image_keypoints) and args.policy == "act":
         raise ValueError("--continuous-state and --image-keypoints are settings of the flow VLAs' tokens; ACT has none")
+    if args.time_distribution and args.policy == "act":
+        raise ValueError("--time-distribution is the flow VLAs' draw of flow times; ACT has none")
     if args.aux_oracle and (args.oracle or args.policy != "flow"):
         raise ValueError("--aux-oracle trains a single-stage vision model (--policy flow, without --oracle) "
                          "to see what the oracle numbers say")
@@ -657,6 +659,8 @@ def cmd_train(args) -> int:
             base = with_continuous_state(base)
         if args.image_keypoints and args.image_keypoints != base.config.image_keypoints:
             base = with_image_keypoints(base, args.image_keypoints, seed=args.seed)
+        if args.time_distribution:    # a flow setting of training alone: the weights carry over
+            base.config = base.config.replace(time_distribution=args.time_distribution)
         model = haf_from_flow(base, args.policy) if args.policy.startswith("haf") else base
         if not args.renormalize:      # fine-tuning keeps the units the base model was trained in
             kept = base_ckpt.normalizer.extended("state", normalizer) if added else base_ckpt.normalizer
@@ -670,6 +674,8 @@ def cmd_train(args) -> int:
             sizes["state_continuous"] = True
         if args.image_keypoints:
             sizes["image_keypoints"] = args.image_keypoints
+        if args.time_distribution:
+            sizes["time_distribution"] = args.time_distribution
         model = build_policy(args.policy, layout, ds.state_dim, args.config, horizon=args.horizon,
                              language=args.language, **sizes)
     if args.ignore_state:
@@ -719,6 +725,7 @@ def cmd_train(args) -> int:
     summary["continuous_state"] = bool(getattr(model.config, "state_continuous", False))
     summary["image_keypoints"] = int(getattr(model.config, "image_keypoints", 0))
     summary["loss_weights"] = dict(cfg.group_weights)
+    summary["time_distribution"] = getattr(model.config, "time_distribution", None)
     print_table({"policy": args.policy, "episodes": len(ds.episodes), "held_out_episodes": len(held),
                  "samples": len(ds), **{k: v for k, v in summary.items() if k != "val_episodes"}},
                 title=f"train {args.policy} -> {args.out}")
@@ -862,6 +869,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw the decisions of the 3 s before and 0.25 s after each stop of the walk (the end of "
                         "the approach) W times as often, in the episodes whose base motion is trained; with "
                         "--grasp-focus, an item both weight gets the larger weight; default: 1")
+    p.add_argument("--time-distribution", choices=["uniform", "beta"],
+                   help="flow VLAs: the flow times trained on, uniform (the paper's eq. 3) or beta (pi0's "
+                        "Beta(1.5, 1) toward the noise end, where the chunk rests on the observation alone); "
+                        "with --init it replaces the base model's; default: the model's (uniform)")
     p.add_argument("--loss-weight", type=t.weights, default=(), metavar="GROUP=W",
                    help="weight the flow (or ACT) loss of an action group's channels W times the others', e.g. "
                         "move=4 (the base: velocities, walk flag, pelvis height), comma separated; every model "

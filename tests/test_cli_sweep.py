@@ -134,6 +134,8 @@ CASES = [
     ([*TRAIN, "--init", "{root}/ck_text"], ["ck_text/config.json"]),
     ([*TRAIN, "--aux-oracle", "0"], ["--aux-oracle", "'0'"]),
     ([*TRAIN, "--loss-weight", "move"], ["--loss-weight", "'move'", "NAME=W"]),
+    ([*TRAIN, "--time-distribution", "gamma"], ["--time-distribution", "gamma", "beta"]),
+    (["train", "--policy", "act", *TRAIN[3:], "--time-distribution", "beta"], ["--time-distribution", "ACT"]),
     ([*TRAIN, "--loss-weight", "move=-2"], ["--loss-weight", "W > 0"]),
     ([*TRAIN, "--aux-oracle", "0.5", "--oracle"], ["--aux-oracle", "without --oracle"]),
     (["train", "--policy", "haf", *TRAIN[3:], "--aux-oracle", "0.5"], ["--aux-oracle", "--policy flow"]),

@@ -134,6 +134,11 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
                  "goal", "--data", str(out), "--out", str(tmp_path / "keypoints"), "--steps", "1",
                  "--batch-size", "4"]) == 0                                       # added to a trained model
     assert ckpt.load(tmp_path / "keypoints").model.config.image_keypoints == 2
+    assert main(["train", "--policy", "flow", "--time-distribution", "beta", "--init", str(goal_run), "--base-space",
+                 "goal", "--data", str(out), "--out", str(tmp_path / "beta"), "--steps", "1",
+                 "--batch-size", "4"]) == 0                                       # flow times toward the noise
+    assert ckpt.load(tmp_path / "beta").model.config.time_distribution == "beta"
+    assert goal_ckpt.model.config.time_distribution == "uniform"
     assert ckpt.base_space(goal_ckpt.meta) == "goal" and ckpt.base_space(base_ckpt.meta) == "velocity"
     assert goal_ckpt.meta["channel_names"]["actions"][:5] == ["goal_x", "goal_y", "goal_yaw", "pelvis_height", "walk"]
     g, b = goal_ckpt.normalizer.stats["actions"], base_ckpt.normalizer.stats["actions"]
