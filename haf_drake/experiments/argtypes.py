@@ -124,9 +124,11 @@ def weights(text: str) -> tuple[tuple[str, float], ...]:
             w = float(value)
         except ValueError:
             w = float("nan")
-        if not eq or not name.strip() or not (math.isfinite(w) and w > 0):
-            _refuse(text, "expected NAME=W with W > 0, comma separated, e.g. move=4")
-        pairs.append((name.strip(), w))
+        if eq and name.strip() and math.isfinite(w) and w > 0:
+            pairs.append((name.strip(), w))
+        else:
+            pairs = []
+            break
     if not pairs:
         _refuse(text, "expected NAME=W with W > 0, comma separated, e.g. move=4")
     return tuple(pairs)
