@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from haf_drake.agents.experts import ScriptedExpert, resumable, resume_point
+from haf_drake.agents.experts import ScriptedExpert, holding_sides, resumable, resume_point
 from haf_drake.agents.takeover import TakeoverPolicy, switch_time
 from haf_drake.experiments.collect import collect
 from haf_drake.tasks.rollout import run_task_episode
@@ -49,6 +49,8 @@ def test_what_the_expert_can_resume():
     assert resume_point("basket_transfer", 1, holding=False) == 0
     assert resume_point("toy_storage", 2, holding=False) == 0 and resume_point("toy_storage", 0, False) == 0
     assert resume_point("laundry_loading", 1, holding=False) is None
+    assert holding_sides("basket_transfer") == ("right",) and holding_sides("box_transfer") == ("left", "right")
+    assert holding_sides("laundry_loading") == ()
 
 
 def test_only_the_expert_segment_is_recorded(tmp_path):

@@ -7,7 +7,7 @@ import pytest
 from pydrake.math import RigidTransform
 
 from controllers.robot_spec import SpecError
-from haf_drake.tasks.specs import SceneState, Scorer, load_task, sample_instance, task_names
+from haf_drake.tasks.specs import SceneState, Scorer, item_set_down, load_task, sample_instance, task_names
 
 TASKS = task_names()
 FAR = np.array([10.0, 10.0, 0.0])
@@ -150,6 +150,24 @@ def test_box_transfer_needs_both_hands():
 def test_basket_transfer_milestones():
     s = States("basket_transfer")
     assert _run(s, _transfer_steps(s, "basket", ("right",))) == EXPECTED
+
+
+def test_an_item_set_down_in_the_grip_is_in_hand_but_not_held():
+    """What an expert taking over reads: the basket lowered to 2 cm over the table, still gripped,
+    is in hand though no longer held (lifted), and set down where it belongs (let go, the last
+    milestone); let go, it is no longer in hand; 10 cm up, it is not set down."""
+    s = States("basket_transfer")
+    scorer = Scorer(s.inst)
+    scorer.update(s.state())
+    s.move("basket", s.surface("table_b", (-0.17, 0.0), 0.02))
+    s.hold("basket", "right")
+    assert scorer.in_hand(s.state(), ("right",)) and not scorer.holds_now(0, s.state())
+    assert not scorer.in_hand(s.state(), ("left", "right"))
+    assert item_set_down(s.inst, s.state())                           # within 3 cm of the table
+    s.let_go()
+    assert not scorer.in_hand(s.state(), ("right",)) and item_set_down(s.inst, s.state())
+    s.move("basket", s.surface("table_b", (-0.17, 0.0), 0.10))
+    assert not item_set_down(s.inst, s.state())
 
 
 def test_toy_storage_milestones():

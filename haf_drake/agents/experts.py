@@ -20,7 +20,7 @@ from controllers.rotations import wrap_angle, yaw_of
 from ..sim.sources import COMMAND_PERIOD
 from ..tasks.observation import base_yaw
 from ..tasks.rollout import Observation, TaskPolicy
-from ..tasks.specs import TaskInstance
+from ..tasks.specs import TaskInstance, item_set_down
 
 REACH_FORWARD = 0.42        # m from the pelvis to a grasp point, along the heading
 HAND_LATERAL = 0.17         # m to the side for a one-hand grasp
@@ -377,6 +377,12 @@ class ScriptedExpert(TaskPolicy):
             self.note("restep")
             yield from self.walk_to(*self.stance_for(p_W, yaw, lateral))
 
+    def finger_pitch(self, side: str) -> float:
+        """How far the fingers of `side` tilt down now (forward kinematics of the measured arm),
+        within the range the grasps use."""
+        pointing = -self.ik.grasp_pose(self.obs.q, side).rotation[:, 2]     # the fingers point along -z
+        return float(np.clip(np.arcsin(np.clip(-pointing[2], -1.0, 1.0)), 0.3, 1.2))
+
     def grasp_pitch(self, p_W: np.ndarray) -> float:
         """How far the fingers tilt down for a grasp at p_W: 45 deg at table height, flatter for
         high grasps (a handle at chest height), steeper for low ones."""
@@ -460,11 +466,16 @@ def _transfer_place(ex: ScriptedExpert, inst: TaskInstance, sides):
     ex.look_at(p_place)
     yield from ex.walk_to_stance(p_place, yaw1, lateral)
     # Put it down: the grasp points go to where they are in the item's frame above the place.
+    # Taken over from a learner, whose grasp is not the expert's: each hand moves by what the
+    # item has to move, measured, so the item (not the nominal grasp point) ends above the place.
     goals = {}
     for s in sides:
         p_O = np.array(inst.models[item].grasp.get(s, inst.models[item].grasp.get("any")), float)
         X_place = RigidTransform(ex.obj(item).rotation(), p_place)
-        goals[s] = X_place @ p_O + [0, 0, 0.015]
+        if ex.resume is None:
+            goals[s] = X_place @ p_O + [0, 0, 0.015]
+        else:
+            goals[s] = ex._hand(s) + (p_place - ex.obj(item).translation()) + [0, 0, 0.015]
     yield from ex.move_hands(goals, speed=0.08)
     yield from ex.release(sides)
     yield from ex.arms_home(sides)
@@ -645,6 +656,11 @@ _PLACE_PHASES = {"basket_transfer": (("right",), lambda ex, inst: _transfer_plac
                  "toy_storage": (("right",), _toy_place)}
 
 
+def holding_sides(task: str) -> tuple[str, ...]:
+    """The hands that hold `task`'s item through its carry and place (none for other tasks)."""
+    return _PLACE_PHASES[task][0] if task in _PLACE_PHASES else ()
+
+
 def resumable(task: str, milestones: int) -> bool:
     """Whether the expert can take `task` over with `milestones` already reached."""
     return milestones == 0 or (task in _PLACE_PHASES and milestones in (1, 2))
@@ -662,7 +678,8 @@ def resume_point(task: str, milestones: int, holding: bool) -> int | None:
 
 def resume_script(ex: ScriptedExpert, inst: TaskInstance, milestones: int):
     """The expert's script from the state a learner left: with nothing reached, stop, stand up,
-    open the hands and do the whole task; with the item held, keep holding it and do the rest."""
+    open the hands and do the whole task; with the item held, keep holding it (at the learner's
+    finger tilt) and do the rest; with it put down where it belongs but not let go, let go."""
     task = inst.spec.name
     if not resumable(task, milestones):
         raise ValueError(f"the expert cannot take {task} over after {milestones} milestones")
@@ -678,6 +695,10 @@ def resume_script(ex: ScriptedExpert, inst: TaskInstance, milestones: int):
         return
     sides, place = _PLACE_PHASES[task]
     ex.holding, ex.carry_lean = True, CARRY_LEAN
-    ex.hold_down = ex.grasp_pitch(np.mean([ex._hand(s) for s in sides], axis=0))
+    ex.hold_down = float(np.mean([ex.finger_pitch(s) for s in sides]))     # the learner's grasp, kept
+    if item_set_down(inst, ex.obs.scene):      # put down where it belongs but not let go: let go
+        yield from ex.release(sides)
+        yield from ex.arms_home(sides)
+        return
     yield from ex.posture(waist_yaw=nominal["yaw"], settle=0.5)
     yield from place(ex, inst)

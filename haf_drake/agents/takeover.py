@@ -13,7 +13,7 @@ import numpy as np
 
 from ..tasks.rollout import Observation, TaskPolicy
 from ..tasks.specs import Scorer
-from .experts import ScriptedExpert, resume_point
+from .experts import ScriptedExpert, holding_sides, resume_point
 
 DEFAULT_WINDOW = (4.0, 16.0)      # s: the approach, stop and reach of Basket Transfer and Toy Storage
 
@@ -54,7 +54,10 @@ class TakeoverPolicy(TaskPolicy):
         self.scorer.update(obs.scene)
         if self.expert is None and obs.t >= self.switch_t - 1e-9 and self.refused is None:
             done = self.reached_at_switch = sum(self.scorer.achieved)
-            start = resume_point(self.inst.spec.name, done, self.scorer.holds_now(0, obs.scene))
+            task = self.inst.spec.name
+            holding = self.scorer.holds_now(0, obs.scene) or (
+                done >= 1 and self.scorer.in_hand(obs.scene, holding_sides(task)))
+            start = resume_point(task, done, holding)
             if start is not None and done < 3:
                 self.expert = ScriptedExpert(noise=self.noise, seed=self.seed, resume=start)
                 self.expert.reset(self.inst, self.layout, self.robot)

@@ -264,6 +264,20 @@ def grasp_points(inst: TaskInstance, s: SceneState, item: str) -> list[np.ndarra
     return [X @ p for p in local]
 
 
+def item_set_down(inst: TaskInstance, s: SceneState) -> bool:
+    """Whether the target item is where the last milestone of a pick-and-place task wants it (on
+    the destination table, in the box), let go or not; False for the other tasks."""
+    target = inst.spec.target
+    if inst.spec.name in ("basket_transfer", "box_transfer"):
+        item, table = target["item"], target["onto"]
+        surface_z = inst.surface_pose(table).translation()[2]
+        lowest = min(X.translation()[2] for X in s.objects[item])
+        return _over_surface(item_position(s, item), inst, table) and abs(lowest - surface_z) < 0.03
+    if inst.spec.name == "toy_storage":
+        return _inside(item_position(s, target["item"]), inst, target["into"])
+    return False
+
+
 class Scorer:
     """Three ordered milestones for one task instance, latched as they are reached."""
 
@@ -303,6 +317,11 @@ class Scorer:
         tasks, milestone 0's is that the item is held."""
         return bool(self._checks(k, s))
 
+    def in_hand(self, s: SceneState, sides) -> bool:
+        """Whether every hand of `sides` is at the target item's grasp points now, lifted or not
+        (an item set down on a surface but not let go is still in hand)."""
+        return all(self._hand_near(s, self.reach_item, side) for side in sides)
+
     # -- predicates
     def _p(self, s: SceneState, item: str) -> np.ndarray:
         return item_position(s, item)
@@ -331,10 +350,7 @@ class Scorer:
             return self._held(s, item, sides)
         if k == 1:
             return self._held(s, item, sides) and _over_surface(p, self.inst, table, margin=0.1)
-        surface_z = self.inst.surface_pose(table).translation()[2]
-        lowest = min(X.translation()[2] for X in s.objects[item])
-        return (_over_surface(p, self.inst, table) and abs(lowest - surface_z) < 0.03
-                and self._released(s, item))
+        return item_set_down(self.inst, s) and self._released(s, item)
 
     def _box_transfer(self, k: int, s: SceneState) -> bool:
         return self._transfer(k, s, ("left", "right"))
@@ -350,7 +366,7 @@ class Scorer:
         if k == 1:
             X_WC = self.inst.poses[box]
             return self._held(s, item) and np.linalg.norm((X_WC.inverse() @ p)[:2]) < 0.35
-        return _inside(p, self.inst, box) and self._released(s, item)
+        return item_set_down(self.inst, s) and self._released(s, item)
 
     def _table_tidy(self, k: int, s: SceneState) -> bool:
         items, tray = self.target["items"], self.target["into"]
