@@ -465,17 +465,11 @@ def _transfer_place(ex: ScriptedExpert, inst: TaskInstance, sides):
     yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
     ex.look_at(p_place)
     yield from ex.walk_to_stance(p_place, yaw1, lateral)
-    # Put it down: the grasp points go to where they are in the item's frame above the place.
-    # Taken over from a learner, whose grasp is not the expert's: each hand moves by what the
-    # item has to move, measured, so the item (not the nominal grasp point) ends above the place.
-    goals = {}
-    for s in sides:
-        p_O = np.array(inst.models[item].grasp.get(s, inst.models[item].grasp.get("any")), float)
-        X_place = RigidTransform(ex.obj(item).rotation(), p_place)
-        if ex.resume is None:
-            goals[s] = X_place @ p_O + [0, 0, 0.015]
-        else:
-            goals[s] = ex._hand(s) + (p_place - ex.obj(item).translation()) + [0, 0, 0.015]
+    # Put it down: each grip moves by what the item has to move to rest on the place. The grip
+    # is the item's grasp point, or, taken over from a learner (whose grasp is not the
+    # expert's), the hand as measured, so the item itself ends above the place.
+    shift = p_place - ex.obj(item).translation() + [0, 0, 0.015]
+    goals = {s: (ex.grasp_world(item, s) if ex.resume is None else ex._hand(s)) + shift for s in sides}
     yield from ex.move_hands(goals, speed=0.08)
     yield from ex.release(sides)
     yield from ex.arms_home(sides)
