@@ -557,7 +557,8 @@ def cmd_probe(args) -> int:
     from .tasks.oracle import ORACLE_KEY
 
     c = ckpt.load(args.checkpoint)
-    trained = {**asdict(TrainConfig()), **c.meta.get("extra", {}).get("train_config", {})}
+    recorded = c.meta.get("extra", {}).get("train_config", {})
+    trained = {**asdict(TrainConfig()), "val_by_source": False, **recorded}   # runs before it: one draw
     seed = trained["seed"] if args.seed is None else args.seed
     val_episodes = trained["val_episodes"] if args.val_episodes is None else args.val_episodes
     spec = load_robot_spec(c.meta["robot"])
@@ -566,7 +567,7 @@ def cmd_probe(args) -> int:
         raise ValueError(f"--ablate oracle-swap: {args.checkpoint} is not an oracle-perception model")
     ds, hands = _training_data(args.data, spec, c.model.horizon, args.cache_gb, ORACLE_KEY in features,
                                ckpt.arm_space(c.meta), base_space=ckpt.base_space(c.meta))
-    _, val = split_dataset(ds, trained["val_fraction"], seed, val_episodes)
+    _, val = split_dataset(ds, trained["val_fraction"], seed, val_episodes, trained["val_by_source"])
     episodes = held_out_episodes(val)
     probe = OpenLoopProbe(ds, episodes, spec, controller_model(spec), execute=args.execute, seed=seed,
                           hand_space=hands, samples=args.samples, ablation=args.ablate)
@@ -640,7 +641,7 @@ def cmd_train(args) -> int:
                       val_every=max(1, min(200, args.steps // 5)), checkpoint_every=max(1, min(500, args.steps // 2)))
     group_channel_weights(layout, cfg.group_weights)        # refuses an unknown group before any loading
     # Validation holds out whole episodes; the statistics come from the training episodes only.
-    train_ds, val_ds = split_dataset(ds, cfg.val_fraction, cfg.seed, cfg.val_episodes)
+    train_ds, val_ds = split_dataset(ds, cfg.val_fraction, cfg.seed, cfg.val_episodes, cfg.val_by_source)
     normalizer = ds.compute_normalizer(train_ds.indices)
     if args.init:
         base_ckpt = ckpt.load(args.init, expect_layout=layout, expect_robot=spec.name,

@@ -176,6 +176,8 @@ class DemoDataset(Dataset):
         self._starts = np.cumsum([0] + [len(e["action"]) for e in self._eps])
         # The episode (index into `episodes`) of every item: validation holds out whole episodes.
         self.item_episodes = np.repeat(np.arange(len(self._eps)), np.diff(self._starts))
+        # The folder of every episode: validation holds out a share of each (policies.train.split_dataset).
+        self.episode_sources = [self._roots[e["root"]].path.name for e in self._eps]
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._channel_masks: dict[int, np.ndarray] = {}
 

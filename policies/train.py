@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import shutil
 import warnings
+import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -41,6 +42,7 @@ class TrainConfig:
     ema_decay: float = 0.999          # 0 disables EMA
     val_fraction: float = 0.1         # of the episodes (whole episodes held out), or of the items
     val_episodes: int | None = None   # held-out episodes (overrides val_fraction when the data has episodes)
+    val_by_source: bool = True        # val_fraction of each source folder, by the folder's own seed
     augment: bool = True              # random shift, brightness and contrast on training images
     image_dropout: float = 0.0        # fraction of training images replaced by grey (oracle variants)
     grasp_focus: float = 1.0          # recorded: the weight of grasp decisions in the passed item_weights
@@ -115,10 +117,18 @@ def _held_out_count(n: int, fraction: float, count: int | None) -> int:
     return max(1, int(round(n * fraction))) if fraction > 0 and n >= 2 else 0
 
 
-def split_dataset(dataset: Dataset, val_fraction: float, seed: int, val_episodes: int | None = None):
+def split_dataset(dataset: Dataset, val_fraction: float, seed: int, val_episodes: int | None = None,
+                  by_source: bool = True):
     """(train, validation) subsets. A dataset of episodes (with ``item_episodes``, the episode of
     every item) is split by whole episodes, so validation never sees a neighbour of a training
-    frame; other datasets are split by items."""
+    frame; other datasets are split by items.
+
+    With ``by_source`` and a dataset that names the source of every episode (``episode_sources``,
+    e.g. its folder), each source holds out ``floor(fraction x its episodes)`` drawn by a seed of
+    its own name: adding a folder leaves the others' held-out episodes as they were, and a small
+    folder (a takeover round of a few episodes) gives all of them to training. An explicit
+    ``val_episodes`` count (or ``by_source=False``, runs from before this split) draws from all
+    episodes at once."""
     rng = np.random.default_rng(seed)
     episodes = getattr(dataset, "item_episodes", None)
     if episodes is None:
@@ -128,10 +138,32 @@ def split_dataset(dataset: Dataset, val_fraction: float, seed: int, val_episodes
         return Subset(dataset, perm[n_val:]), (Subset(dataset, perm[:n_val]) if n_val else None)
     episodes = np.asarray(episodes)
     n_eps = int(episodes.max()) + 1 if len(episodes) else 0
-    held = rng.permutation(n_eps)[:_held_out_count(n_eps, val_fraction, val_episodes)]
+    sources = getattr(dataset, "episode_sources", None)
+    if by_source and val_episodes is None and sources is not None:
+        held = _held_out_by_source(list(sources), val_fraction, seed)
+    else:
+        held = rng.permutation(n_eps)[:_held_out_count(n_eps, val_fraction, val_episodes)]
     is_val = np.isin(episodes, held)
     train_items, val_items = np.flatnonzero(~is_val).tolist(), np.flatnonzero(is_val).tolist()
     return Subset(dataset, train_items), (Subset(dataset, val_items) if val_items else None)
+
+
+def _held_out_by_source(sources: list[str], fraction: float, seed: int) -> list[int]:
+    """Episodes held out: floor(fraction x n) of each source's n, each source drawn by its own
+    seed; at least one (from the largest source) when nothing else is held and there are two."""
+    if fraction <= 0:
+        return []
+    groups: dict[str, list[int]] = {}
+    for e, name in enumerate(sources):
+        groups.setdefault(name, []).append(e)
+    held = []
+    for name, eps in sorted(groups.items()):
+        rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
+        held += rng.permutation(eps)[:int(len(eps) * fraction)].tolist()
+    if not held and len(sources) >= 2:
+        name, eps = max(sorted(groups.items()), key=lambda kv: len(kv[1]))
+        held = [int(np.random.default_rng([seed, zlib.crc32(name.encode())]).choice(eps))]
+    return sorted(held)
 
 
 def _subset_weights(item_weights: np.ndarray | None, subset: Dataset) -> np.ndarray | None:
@@ -240,7 +272,7 @@ def train(model: nn.Module, dataset: Dataset, cfg: TrainConfig, out_dir: str | P
     device = torch.device(cfg.device)
     model.to(device).train()
     train_ds, val_ds = (dataset, val_dataset) if val_dataset is not None else \
-        split_dataset(dataset, cfg.val_fraction, cfg.seed, cfg.val_episodes)
+        split_dataset(dataset, cfg.val_fraction, cfg.seed, cfg.val_episodes, cfg.val_by_source)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
     ema = EMA(model, cfg.ema_decay) if cfg.ema_decay > 0 else None

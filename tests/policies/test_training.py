@@ -3,6 +3,7 @@
 import shutil
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 from policy_helpers import STATE_DIM
@@ -109,3 +110,32 @@ def test_group_loss_weights_weight_each_channels_error_and_refuse_unknown_groups
         group_channel_weights(layout, (("base", 2.0),))
     with pytest.raises(ValueError, match="positive and finite"):
         group_channel_weights(layout, (("move", float("nan")),))
+
+
+class _Episodes:
+    """A stand-in dataset of whole episodes from named folders (10 items each)."""
+
+    def __init__(self, folders: dict[str, int]):
+        self.episode_sources = [name for name, n in folders.items() for _ in range(n)]
+        self.item_episodes = np.repeat(np.arange(len(self.episode_sources)), 10)
+
+    def __len__(self):
+        return len(self.item_episodes)
+
+
+def _held(ds, **kw):
+    from policies.train import held_out_episodes, split_dataset
+    _, val = split_dataset(ds, 0.1, 0, **kw)
+    return [ds.episode_sources[e] + f"/{e - ds.episode_sources.index(ds.episode_sources[e])}"
+            for e in held_out_episodes(val)]
+
+
+def test_validation_holds_out_a_share_of_each_folder_stable_as_folders_are_added():
+    base = _held(_Episodes({"clean": 30, "dart": 20, "takeover": 9}))
+    assert sorted(h.split("/")[0] for h in base) == ["clean"] * 3 + ["dart"] * 2   # 9 episodes: all train
+    grown = _held(_Episodes({"clean": 30, "more": 40, "dart": 20, "takeover": 9}))
+    assert set(base) < set(grown) and sum(h.startswith("more/") for h in grown) == 4
+    assert len(_held(_Episodes({"a": 3, "b": 2}))) == 1            # too small to share: one from the largest
+    assert len(_held(_Episodes({"a": 30, "b": 9}), val_episodes=2)) == 2   # an explicit count: one draw
+    old = _held(_Episodes({"a": 30, "b": 9}), by_source=False)     # runs from before: one draw of 10 %
+    assert len(old) == 4
