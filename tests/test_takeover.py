@@ -97,3 +97,16 @@ def test_the_expert_finishes_what_it_takes_over_holding_the_item():
     policy = TakeoverPolicy(ScriptedExpert(seed=0), 24.0)     # held at 16.6 s, at the box at 32.2 s
     s = run_task_episode("toy_storage", 0, policy).summary
     assert policy.milestones_at_switch >= 1 and s.score == 100.0 and not s.fell
+
+
+@pytest.mark.slow
+def test_the_resumed_expert_raises_an_item_held_low_before_it_walks():
+    """A learner that carries the basket only 5 cm up (the expert with a short lift), switched
+    during the carry: the expert raises it to its carry height first, then places it."""
+    learner = ScriptedExpert(seed=0)
+    learner.pick = lambda item, sides, **kw: ScriptedExpert.pick(learner, item, sides, lift=0.05)
+    policy = TakeoverPolicy(learner, 17.0)                    # lifted at 14.8 s, backing off
+    s = run_task_episode("basket_transfer", 0, policy).summary
+    raised = [d for _, what, d in policy.events if what == "raise"]
+    assert policy.milestones_at_switch == 1 and raised and raised[0]["by"] > 0.03
+    assert s.score == 100.0 and not s.fell

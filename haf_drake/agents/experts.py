@@ -430,6 +430,12 @@ class ScriptedExpert(TaskPolicy):
 
 # ---------------------------------------------------------------- task scripts
 
+def carry_z(inst: TaskInstance, onto: str) -> float:
+    """The height of a carried item's frame for a place on `onto`: LIFT above that surface, as
+    the expert's own pick lifts an item LIFT off the surface its frame rests on."""
+    return float(inst.surface_pose(onto).translation()[2] + LIFT)
+
+
 def _approach_yaw(inst: TaskInstance, fixture: str) -> float:
     """Face a fixture along its x axis (its front is at -x)."""
     return yaw_of(inst.poses[fixture].rotation().matrix())
@@ -461,6 +467,11 @@ def _transfer_place(ex: ScriptedExpert, inst: TaskInstance, sides):
     at = inst.spec.target.get("at", [0.0, 0.0])
     p_place = X_WS @ np.array([at[0], at[1], 0.0])
     yaw1 = _approach_yaw(inst, table)
+    if ex.resume is not None:       # a learner may hold it low: walking would drag it across a table edge
+        raise_by = carry_z(inst, table) - ex.obj(item).translation()[2]
+        if raise_by > 0.01:
+            ex.note("raise", by=round(float(raise_by), 3))
+            yield from ex.move_hands({s: ex._hand(s) + [0, 0, raise_by] for s in sides}, speed=0.08)
     back = ex.xy - 0.25 * np.array([np.cos(ex.yaw), np.sin(ex.yaw)])
     yield from ex.walk_to(back[0], back[1], ex.yaw, tol=0.06)
     ex.look_at(p_place)
