@@ -791,7 +791,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-eval-seeds", action="store_true",
                    help="also collect on the evaluation seeds 100-199 (never for data a policy is evaluated against)")
     p.add_argument("--duration", type=t.positive,
-                   help="cut episodes at this many simulated seconds (default: the task's)")
+                   help="cut episodes at this many simulated seconds (default: the task's; with --takeover, at "
+                        "least 50 s after the switch, time for the expert's whole script)")
     p.add_argument("--takeover", metavar="POLICY",
                    help="expert takeover (DAgger): POLICY (e.g. flow:RUN) drives until a seeded switch time in "
                         "--switch-window, then the expert takes over from the milestones reached; only the "

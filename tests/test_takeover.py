@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from haf_drake.agents.experts import ScriptedExpert, holding_sides, resumable, resume_point
-from haf_drake.agents.takeover import TakeoverPolicy, switch_time
+from haf_drake.agents.takeover import EXPERT_TIME, TakeoverPolicy, switch_time, takeover_duration
 from haf_drake.experiments.collect import collect
 from haf_drake.tasks.rollout import run_task_episode
 
@@ -39,6 +39,11 @@ def test_switch_times_are_seeded_and_inside_the_window():
     assert switch_time(7, (4.0, 16.0)) == switch_time(7, (4.0, 16.0))
     with pytest.raises(ValueError, match="0 <= start <= end"):
         switch_time(0, (5.0, 2.0))
+
+
+def test_a_late_takeover_gives_the_expert_time_for_its_whole_script():
+    assert takeover_duration(70.0, 12.0) == 70.0                  # early: the task's own limit
+    assert takeover_duration(70.0, 30.0) == 30.0 + EXPERT_TIME      # late: the expert may start over
 
 
 def test_what_the_expert_can_resume():

@@ -16,6 +16,7 @@ from ..tasks.specs import Scorer
 from .experts import ScriptedExpert, holding_sides, resume_point
 
 DEFAULT_WINDOW = (4.0, 16.0)      # s: the approach, stop and reach of Basket Transfer and Toy Storage
+EXPERT_TIME = 50.0                # s an expert is given after the switch (its whole script: 35-45 s)
 
 
 def switch_time(seed: int, window: tuple[float, float] = DEFAULT_WINDOW) -> float:
@@ -24,6 +25,12 @@ def switch_time(seed: int, window: tuple[float, float] = DEFAULT_WINDOW) -> floa
     if not 0.0 <= lo <= hi:
         raise ValueError(f"switch window {lo}-{hi}: needs 0 <= start <= end (seconds)")
     return round(float(np.random.default_rng([seed, 7727]).uniform(lo, hi)), 2)
+
+
+def takeover_duration(task_duration: float, switch_t: float) -> float:
+    """Simulated seconds of a takeover episode: the task's, or long enough that an expert taken
+    over late (back to the start of its script, the learner having dropped the item) can finish."""
+    return max(float(task_duration), float(switch_t) + EXPERT_TIME)
 
 
 class TakeoverPolicy(TaskPolicy):

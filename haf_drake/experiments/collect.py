@@ -103,10 +103,10 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     only when the whole task succeeds; `samples`: flow samples averaged into each of its chunks
     (as `eval --samples`); `stance_noise` (m): the expert's stance offsets, and `restep` its step
     on from there to the unmoved stance (see :class:`~haf_drake.agents.experts.ScriptedExpert`)."""
-    from ..agents.takeover import DEFAULT_WINDOW, switch_time
+    from ..agents.takeover import DEFAULT_WINDOW, switch_time, takeover_duration
     from ..tasks.specs import load_task
 
-    load_task(task)                                    # unknown task: the valid ones are listed
+    limit = load_task(task).duration                   # unknown task: the valid ones are listed
     window = tuple(switch_window or DEFAULT_WINDOW)
     if takeover is None and samples != 1:
         raise ValueError("samples is a setting of the --takeover policy: collect without one runs the expert")
@@ -147,13 +147,15 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
             kept.add(r["seed"])
 
     todo = iter(s for s in seeds if s not in attempted and s not in kept)
+    def config(seed: int) -> RolloutConfig:
+        switch = None if takeover is None else switch_time(seed, window)
+        run_for = duration if duration is not None or switch is None else takeover_duration(limit, switch)
+        return RolloutConfig(task, seed, noise=noise, stance_noise=stance_noise, restep=restep, robot=robot,
+                             record=True, duration=run_for, qp_solver=qp_solver, policy=takeover or "scripted",
+                             samples=samples, takeover_at=switch)
+
     while len(kept) < episodes:
-        batch = [RolloutConfig(task, seed, noise=noise, stance_noise=stance_noise, restep=restep, robot=robot,
-                               record=True,
-                               duration=duration,
-                               qp_solver=qp_solver, policy=takeover or "scripted", samples=samples,
-                               takeover_at=None if takeover is None else switch_time(seed, window))
-                 for seed in itertools.islice(todo, episodes - len(kept))]
+        batch = [config(seed) for seed in itertools.islice(todo, episodes - len(kept))]
         if not batch:
             break
         run_map(rollout_worker, batch, backend=backend, workers=workers, ray_address=ray_address,
