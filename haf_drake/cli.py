@@ -393,10 +393,11 @@ def cmd_export(args) -> int:
     if target.is_dir() and any(target.iterdir()) and t.folder_kind(target) != "checkpoint":
         raise ValueError(f"{target} is a folder that is not a checkpoint: export replaces its target whole, "
                          "so it writes only to a new folder or over a checkpoint")
-    out = ckpt.export_half(args.run, args.out)
+    out = ckpt.export_half(args.run, args.out, average=args.average)
     meta = ckpt.read_meta(out)
     sizes = {f.name: f.stat().st_size for f in sorted(out.iterdir())}
-    summary = {"run": args.run, "exported_from": meta["extra"]["exported_from"], "out": str(out),
+    summary = {"run": args.run, "exported_from": meta["extra"]["exported_from"],
+               "averaged_with": meta["extra"].get("averaged_with", []), "out": str(out),
                "step": meta["step"], "model_kind": meta["model_kind"], "state_features": meta["state_features"],
                "bytes": sizes}
     print_table({k: v for k, v in summary.items() if k != "bytes"} | {"weights_mb": sizes[ckpt.WEIGHTS] / 1e6},
@@ -942,6 +943,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "is committed. It loads like any checkpoint (into float32 parameters).")
     p.add_argument("run", type=t.existing_folder, help="training run folder or checkpoint folder")
     p.add_argument("out", type=t.output_folder, help="checkpoint folder to write (replaced if it is one)")
+    p.add_argument("--average", nargs="+", default=[], type=t.existing_folder, metavar="CHECKPOINT",
+                   help="export the uniform mean of the run's weights and these checkpoints' (fine-tunes of "
+                        "one model: same config and normalizer, else refused); default: none")
     _outputs(p, "write the export summary to PATH")
     p.set_defaults(func=cmd_export)
 

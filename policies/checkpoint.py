@@ -312,12 +312,35 @@ def load_train_state(path: str | Path) -> dict[str, Any]:
     return torch.load(path / TRAIN_STATE, map_location="cpu", weights_only=True)
 
 
-def export_half(src: str | Path, dst: str | Path) -> Path:
+def export_half(src: str | Path, dst: str | Path, average: Sequence[str | Path] = ()) -> Path:
     """Write checkpoint ``src`` (or a run's best/latest) as a self-contained fp16 checkpoint at
     ``dst``: weights in float16 (floating tensors only), normalizer and config, no optimizer
-    state. It loads like any checkpoint (into float32 parameters)."""
+    state. It loads like any checkpoint (into float32 parameters). With ``average``, the weights
+    are the uniform mean of ``src``'s and those checkpoints' (fine-tunes of one model with one
+    normalizer: the same kind, config, layout and statistics, else refused)."""
     c = load(src)
-    half = {k: v.half() if v.is_floating_point() else v for k, v in c.model.state_dict().items()}
+    sd = c.model.state_dict()
+    others = [load(o) for o in average]
+    for o in others:
+        _check_same_model(c, o)
+    if others:
+        sd = {k: torch.stack([v.float()] + [o.model.state_dict()[k].float() for o in others]).mean(0).to(v.dtype)
+              if v.is_floating_point() else v for k, v in sd.items()}
+    half = {k: v.half() if v.is_floating_point() else v for k, v in sd.items()}
     extra = {**c.meta.get("extra", {}), "exported_from": str(c.path), "weights_dtype": "float16"}
+    if others:
+        extra["averaged_with"] = [str(o.path) for o in others]
     return save_checkpoint(dst, c.model, c.normalizer, c.meta["robot"], step=int(c.meta.get("step", 0)),
                            state_dict=half, extra=extra)
+
+
+def _check_same_model(a: Checkpoint, b: Checkpoint) -> None:
+    """Refuse to average two checkpoints that are not the same model with the same normalizer."""
+    for key in ("model_kind", "model_config", "action_layout", "state_dim", "state_features", "arm_space",
+                "base_space", "robot"):
+        if a.meta.get(key) != b.meta.get(key):
+            raise CheckpointError(f"cannot average {a.path} and {b.path}: their {key} differ")
+    if a.normalizer.to_dict() != b.normalizer.to_dict():
+        raise CheckpointError(f"cannot average {a.path} and {b.path}: their normalization statistics differ")
+    if a.model.state_dict().keys() != b.model.state_dict().keys():
+        raise CheckpointError(f"cannot average {a.path} and {b.path}: their parameters differ")

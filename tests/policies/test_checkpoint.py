@@ -136,6 +136,35 @@ def test_fp16_export_loads_and_predicts_alike(layout, saved, tmp_path):
     assert torch.allclose(a, b, atol=2e-2) and not torch.equal(a, b)
 
 
+def test_an_averaged_export_holds_the_mean_of_the_weights_and_refuses_other_models(layout, saved, tmp_path):
+    model, path = saved
+    norm = ckpt.load(path).normalizer
+    shifted = build_policy("haf", layout, STATE_DIM, "tiny")
+    shifted.load_state_dict({k: v + 0.5 if v.is_floating_point() else v for k, v in model.state_dict().items()})
+    other = ckpt.save_checkpoint(tmp_path / "shifted", shifted, norm, "talos", step=2)
+    out = ckpt.export_half(path, tmp_path / "mean", average=[other])
+    assert ckpt.read_meta(out)["extra"]["averaged_with"] == [str(other)]
+    mean = ckpt.load(out).model.state_dict()
+    for k, v in model.state_dict().items():
+        if v.is_floating_point():
+            assert torch.allclose(mean[k], (v + 0.25).half().float(), atol=1e-3), k
+    renormed = ckpt.save_checkpoint(tmp_path / "renormed", shifted, _perturbed(norm), "talos")
+    with pytest.raises(ckpt.CheckpointError, match="normalization statistics differ"):
+        ckpt.export_half(path, tmp_path / "refused", average=[renormed])
+    wider = ckpt.save_checkpoint(tmp_path / "wider", build_policy("haf", layout, STATE_DIM, "tiny", width=48, heads=2),
+                                 norm, "talos")
+    with pytest.raises(ckpt.CheckpointError, match="model_config differ"):
+        ckpt.export_half(path, tmp_path / "refused", average=[wider])
+    assert not (tmp_path / "refused").exists()
+
+
+def _perturbed(norm: Normalizer) -> Normalizer:
+    d = json.loads(json.dumps(norm.to_dict()))
+    first = next(iter(d["stats"].values()))
+    first["mean"] = [m + 1.0 for m in first["mean"]]
+    return Normalizer.from_dict(d)
+
+
 @pytest.mark.parametrize("kind", ["flow", "haf"])
 def test_sample_mean_averages_independent_draws(layout, kind):
     from policies.runtime import sample_mean
