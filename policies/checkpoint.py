@@ -324,7 +324,8 @@ def export_half(src: str | Path, dst: str | Path, average: Sequence[str | Path] 
     for o in others:
         _check_same_model(c, o)
     if others:
-        sd = {k: torch.stack([v.float()] + [o.model.state_dict()[k].float() for o in others]).mean(0).to(v.dtype)
+        other_sds = [o.model.state_dict() for o in others]
+        sd = {k: torch.stack([v.float()] + [o[k].float() for o in other_sds]).mean(0).to(v.dtype)
               if v.is_floating_point() else v for k, v in sd.items()}
     half = {k: v.half() if v.is_floating_point() else v for k, v in sd.items()}
     extra = {**c.meta.get("extra", {}), "exported_from": str(c.path), "weights_dtype": "float16"}

@@ -156,13 +156,15 @@ def _held_out_by_source(sources: list[str], fraction: float, seed: int) -> list[
     groups: dict[str, list[int]] = {}
     for e, name in enumerate(sources):
         groups.setdefault(name, []).append(e)
+    def rng(name: str) -> np.random.Generator:          # a source's own draw: stable as sources are added
+        return np.random.default_rng([seed, zlib.crc32(name.encode())])
+
     held = []
     for name, eps in sorted(groups.items()):
-        rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
-        held += rng.permutation(eps)[:int(len(eps) * fraction)].tolist()
+        held += rng(name).permutation(eps)[:int(len(eps) * fraction)].tolist()
     if not held and len(sources) >= 2:
         name, eps = max(sorted(groups.items()), key=lambda kv: len(kv[1]))
-        held = [int(np.random.default_rng([seed, zlib.crc32(name.encode())]).choice(eps))]
+        held = [int(rng(name).choice(eps))]
     return sorted(held)
 
 
