@@ -533,7 +533,7 @@ def _focus_weights(args, ds, spec, hands, noisy_stops):
     weight an item), or None for uniform draws."""
     import numpy as np
 
-    from .experiments.focus import grasp_focus_weights, stop_focus_weights
+    from .experiments.focus import grasp_focus_weights, source_weights, stop_focus_weights
 
     weights = []
     if args.grasp_focus != 1.0:
@@ -542,7 +542,11 @@ def _focus_weights(args, ds, spec, hands, noisy_stops):
         weights.append(stop_focus_weights(ds, args.stop_focus, skip=noisy_stops))
         print(f"--stop-focus: {np.mean(weights[-1] != 1.0):.1%} of the items drawn {args.stop_focus:g} times as often",
               file=sys.stderr)
-    return np.maximum.reduce(weights) if weights else None
+    focus = np.maximum.reduce(weights) if weights else None
+    if args.source_weight:                       # a folder's weight multiplies its items' focus
+        by_source = source_weights(ds, args.source_weight)
+        focus = by_source if focus is None else focus * by_source
+    return focus
 
 
 def cmd_probe(args) -> int:
@@ -624,6 +628,11 @@ def cmd_train(args) -> int:
         if ckpt.arm_space(meta) != args.arm_space:
             raise ValueError(f"--init {args.init} has arm space {ckpt.arm_space(meta)!r}, not --arm-space "
                              f"{args.arm_space}")
+    folders = {Path(d).name for d in args.data}
+    unknown = [name for name, _ in args.source_weight if name not in folders]
+    if unknown:                               # refused before the datasets load
+        raise ValueError(f"--source-weight: {unknown[0]!r} is not one of the --data folders "
+                         f"({', '.join(sorted(folders))})")
     if (args.continuous_state or args.image_keypoints) and args.policy == "act":
         raise ValueError("--continuous-state and --image-keypoints are settings of the flow VLAs' tokens; ACT has none")
     if args.time_distribution and args.policy == "act":
@@ -638,6 +647,7 @@ def cmd_train(args) -> int:
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, robot=spec.name, seed=args.seed,
                       warmup_steps=min(100, max(1, args.steps // 10)), val_episodes=args.val_episodes,
                       augment=not args.no_augment, grasp_focus=args.grasp_focus, stop_focus=args.stop_focus,
+                      source_weights=args.source_weight,
                       image_dropout=args.image_dropout, group_weights=args.loss_weight,
                       val_every=max(1, min(200, args.steps // 5)), checkpoint_every=max(1, min(500, args.steps // 2)))
     group_channel_weights(layout, cfg.group_weights)        # refuses an unknown group before any loading
@@ -872,6 +882,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw the decisions of the 3 s before and 0.25 s after each stop of the walk (the end of "
                         "the approach) W times as often, in the episodes whose base motion is trained; with "
                         "--grasp-focus, an item both weight gets the larger weight; default: 1")
+    p.add_argument("--source-weight", type=t.weights, default=(), metavar="FOLDER=W",
+                   help="draw the items of the named dataset folders (the folder's name, e.g. "
+                        "toy_storage_gaze_stance12=3) W times as often, times their --grasp-focus / --stop-focus "
+                        "weight; comma separated; default: all 1")
     p.add_argument("--time-distribution", choices=["uniform", "beta"],
                    help="flow VLAs: the flow times trained on, uniform (the paper's eq. 3) or beta (pi0's "
                         "Beta(1.5, 1) toward the noise end, where the chunk rests on the observation alone); "

@@ -47,6 +47,7 @@ class TrainConfig:
     image_dropout: float = 0.0        # fraction of training images replaced by grey (oracle variants)
     grasp_focus: float = 1.0          # recorded: the weight of grasp decisions in the passed item_weights
     stop_focus: float = 1.0           # recorded: the weight of the decisions before each stop of the walk
+    source_weights: tuple[tuple[str, float], ...] = ()   # recorded: sampling weight per dataset folder
     group_weights: tuple[tuple[str, float], ...] = ()   # loss weight per action group, e.g. (("move", 4.0),)
     val_every: int = 200
     val_batches: int = 4

@@ -137,6 +137,8 @@ CASES = [
     ([*TRAIN, "--time-distribution", "gamma"], ["--time-distribution", "gamma", "beta"]),
     (["train", "--policy", "act", *TRAIN[3:], "--time-distribution", "beta"], ["--time-distribution", "ACT"]),
     ([*TRAIN, "--loss-weight", "move=-2"], ["--loss-weight", "W > 0"]),
+    ([*TRAIN, "--source-weight", "datset=3"], ["--source-weight", "'datset'", "not one of the --data folders",
+                                                "dataset"]),
     ([*TRAIN, "--aux-oracle", "0.5", "--oracle"], ["--aux-oracle", "without --oracle"]),
     (["train", "--policy", "haf", *TRAIN[3:], "--aux-oracle", "0.5"], ["--aux-oracle", "--policy flow"]),
     ([*TRAIN, "--init", "{root}/nowhere"], ["nowhere"]),

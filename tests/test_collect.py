@@ -107,10 +107,11 @@ def test_collect_read_back_resume_and_refuse(tmp_path, capsys):
     # Hand space: the arms' joint targets plus their gripper poses, 43 channels; not from a joint base.
     hand_run = tmp_path / "hand"
     assert main(["train", "--policy", "flow", "--arm-space", "hand", "--data", str(out), "--out", str(hand_run),
-                 "--steps", "2", "--batch-size", "4", "--loss-weight", "move=4",
+                 "--steps", "2", "--batch-size", "4", "--loss-weight", "move=4", "--source-weight", f"{out.name}=2",
                  "--json", str(tmp_path / "hand.json")]) == 0
     assert json.loads((tmp_path / "hand.json").read_text())["loss_weights"] == {"move": 4.0}
     assert ckpt.read_meta(hand_run)["extra"]["train_config"]["group_weights"] == [["move", 4.0]]
+    assert ckpt.read_meta(hand_run)["extra"]["train_config"]["source_weights"] == [[out.name, 2.0]]
     capsys.readouterr()
     assert main(["train", "--policy", "flow", "--arm-space", "hand", "--data", str(out), "--out",
                  str(tmp_path / "typo_group"), "--steps", "1", "--batch-size", "4", "--loss-weight", "base=4"]) == 2

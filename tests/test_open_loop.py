@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from controllers.command import CommandLayout
-from haf_drake.experiments.focus import grasp_focus_weights, stop_focus_weights, walk_stops
+from haf_drake.experiments.focus import grasp_focus_weights, source_weights, stop_focus_weights, walk_stops
 from haf_drake.experiments.open_loop import OpenLoopProbe, gripper_switches
 from haf_drake.sim.robots import controller_model, load_robot_spec
 from haf_drake.tasks.observation import proprio_names
@@ -131,6 +131,17 @@ def test_stop_focus_weights_the_decisions_before_each_stop_of_the_walk(demos):
     assert w[first + 29] == 1.0 and w[first + 56] == 1.0
     assert np.sum(w == 3.0) == 26                                        # nowhere else
     assert np.all(stop_focus_weights(demos, 3.0, before=20, skip=[1]) == 1.0)   # base motion not trained there
+
+
+def test_source_weights_draw_the_named_folders_items_more_often_and_refuse_an_unknown_folder():
+    from types import SimpleNamespace
+
+    ds = SimpleNamespace(episode_sources=["clean", "stance12", "clean"], item_episodes=np.repeat([0, 1, 2], [4, 3, 2]))
+    w = source_weights(ds, [("stance12", 3.0)])
+    assert w.tolist() == [1, 1, 1, 1, 3, 3, 3, 1, 1]
+    assert source_weights(ds, [("stance12", 3.0), ("clean", 0.5)]).tolist() == [0.5] * 4 + [3] * 3 + [0.5] * 2
+    with pytest.raises(ValueError, match="no dataset folder named 'stance_12'.*clean, stance12"):
+        source_weights(ds, [("stance_12", 3.0)])
 
 
 def test_weighted_batches_follow_the_weights_and_replay_on_resume():

@@ -2,7 +2,8 @@
 
 `--grasp-focus` weights the decisions around each gripper switch (the reach, the close, the
 release); `--stop-focus` those around each stop of the walk (the end of the approach, which
-decides where the reach starts from). Both give one weight per dataset item, 1 elsewhere.
+decides where the reach starts from); `--source-weight` every item of the named dataset
+folders. Each gives one weight per dataset item, 1 elsewhere.
 """
 
 from __future__ import annotations
@@ -56,3 +57,18 @@ def stop_focus_weights(dataset, focus: float, *, before: int = 60, after: int = 
     skip = set(int(e) for e in skip)
     episodes = [e for e in range(len(dataset.episodes)) if e not in skip]
     return _window_weights(dataset, focus, lambda a: walk_stops(a, walk), before, after, episodes)
+
+
+def source_weights(dataset, weights: Iterable[tuple[str, float]]) -> np.ndarray:
+    """W for the items of the episodes from each dataset folder named in `weights` ((folder
+    name, W) pairs), 1 elsewhere. A name that is not one of the dataset's folders is refused,
+    naming them."""
+    sources = np.asarray(dataset.episode_sources)
+    w_episode = np.ones(len(sources))
+    for name, weight in weights:
+        mine = sources == name
+        if not mine.any():
+            raise ValueError(f"--source-weight: no dataset folder named {name!r}; the folders are "
+                             f"{', '.join(sorted(set(sources.tolist())))}")
+        w_episode[mine] = float(weight)
+    return w_episode[np.asarray(dataset.item_episodes)]
