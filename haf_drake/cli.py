@@ -530,7 +530,7 @@ def _skip_noisy_stops(ds) -> list[int]:
 
 def _focus_weights(args, ds, spec, hands, noisy_stops):
     """The items' sampling weights of --grasp-focus and --stop-focus (the larger where both
-    weight an item), or None for uniform draws."""
+    weight an item) times --source-weight's per folder, or None for uniform draws."""
     import numpy as np
 
     from .experiments.focus import grasp_focus_weights, source_weights, stop_focus_weights
