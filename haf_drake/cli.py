@@ -241,7 +241,8 @@ def cmd_collect(args) -> int:
     from .experiments.executor import resolve_backend
 
     summary = collect(args.task, args.episodes, args.out, robot=args.robot, noise=args.noise,
-                      stance_noise=args.stance_noise, restep=args.restep, keep_failed=args.keep_failed,
+                      stance_noise=args.stance_noise, restep=args.restep, gaze_noise=args.gaze_noise,
+                      keep_failed=args.keep_failed,
                       workers=args.workers,
                       backend=resolve_backend(args),
                       ray_address=args.ray_address, first_seed=args.first_seed, duration=args.duration,
@@ -274,12 +275,12 @@ def cmd_eval(args) -> int:
                          guidance=args.guidance, guide=args.guide, min_walk_speed=args.min_walk_speed,
                          on_resume=lambda n, path: print(f"resuming: {n} finished rollouts in {path}"))
     rows = [{"task": t, **v, "success_ci95": "-".join(f"{x:.2f}" for x in v["success_ci95"] or []),
-             "reach_follows": _follows(v.get("reach_compensation"))}
+             "reach_follows": _follows(v.get("reach_compensation")), "reach_reads": _reads(v.get("reach_gaze"))}
             for t, v in result["tasks"].items()]
     rows.append({"task": "average", "score": result["average_score"]})
     steered = f" steered by {args.steer}" if args.steer else ""
     print_rows(rows, ["task", "score", "success", "rollouts", "success_ci95", "falls", "errors", "milestone_rates",
-                      "duration_s", "closest_grasp_m", "jerk_rms", "reach_follows"],
+                      "duration_s", "closest_grasp_m", "jerk_rms", "reach_follows", "reach_reads"],
                title=f"eval {args.policy}{steered}{' (ood)' if args.ood else ''}: normalized milestone score, "
                      f"{len(args.seeds)} seeds")
     errors = [r["error"] for r in result["rollouts"] if "error" in r]
@@ -294,6 +295,15 @@ def _follows(compensation: dict | None) -> str | None:
     if not compensation:
         return None
     return "/".join("-" if v is None else f"{v:.2f}" for v in (compensation["forward"], compensation["left"]))
+
+
+def _reads(gaze: dict | None) -> str | None:
+    """What a task's reaches go by: `item/pan` coefficients of the commanded hand's left offset
+    on the item's (m/m) and on the head pan (m/rad)."""
+    if not gaze:
+        return None
+    on = gaze["command_left_on"]
+    return f"{on['item_left']:.2f}/{on['head_pan']:.2f}"
 
 
 def _refuse_hand_space(*vlas: str) -> None:
@@ -796,6 +806,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--restep", action="store_true",
                    help="with --stance-noise: the expert stops at the offset stance, then steps on to the right "
                         "one and reaches from there (demonstrations of correcting a stop that is off)")
+    p.add_argument("--gaze-noise", type=t.non_negative, default=0.0, metavar="RAD",
+                   help="the executed head pan wanders RAD (RMS; tilt 2/3 of it) off where the expert looks while "
+                        "the dataset keeps its clean head command: the item is seen off the image centre and the "
+                        "head pan no longer says where it is; default: 0")
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes that did not reach all milestones")
     p.add_argument("--first-seed", type=t.seed, default=0,
                    help="first seed to try (the evaluation seeds 100-199 are skipped); default: 0")

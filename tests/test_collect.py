@@ -182,6 +182,17 @@ def test_evaluation_resumes_from_finished_rollouts(tmp_path):
     assert not out.with_suffix(".partial.jsonl").exists()
 
 
+def test_gaze_noise_is_recorded_per_episode_and_never_mixed_into_a_folder(tmp_path):
+    out = tmp_path / "look"
+    collect("toy_storage", 1, out, gaze_noise=0.12, keep_failed=True, duration=0.3, progress=False)
+    (episode,) = DemoDataset(out, horizon=10).episodes
+    assert episode["info"]["gaze_noise"] == 0.12
+    with pytest.raises(ValueError, match="gaze_noise=0.12"):
+        collect("toy_storage", 2, out, keep_failed=True, duration=0.3, progress=False)
+    with pytest.raises(ValueError, match="gaze noise"):
+        collect("toy_storage", 1, tmp_path / "t", gaze_noise=0.1, takeover="scripted", progress=False)
+
+
 def test_collection_skips_the_evaluation_seeds(tmp_path):
     from haf_drake.experiments.collect import EVAL_SEEDS
 

@@ -147,6 +147,8 @@ def test_a_reach_miss_splits_into_the_command_and_its_tracking(robot):
     # the pelvis faces +x: its heading frame is the world's, shifted to the pelvis
     assert np.subtract(reach["item_H_m"], reach["command_H_m"]) == pytest.approx([0.0, 0.0, 0.02], abs=1e-9)
     assert reach["item_H_m"] == pytest.approx(target - q0[:3], abs=1e-9)
+    pan = state_names.index(spec.channels[spec.channel_index("pan")].joint)
+    assert reach["head_pan_rad"] == state[int(3 / DT), pan]                    # the head pan at the close
     (blind,) = CoordinationMeter(robot, state_names, action_names, pose_names)(state, action, poses)["reaches"]
     assert blind["hand_miss_m"] is None and blind["tracking_m"] == pytest.approx(reach["tracking_m"])
 
@@ -171,3 +173,27 @@ def test_reach_compensation_is_the_slope_of_the_command_on_the_item():
     third = reach_compensation(reaches(items / 3 + 0.1))
     assert third["forward"] == pytest.approx(1 / 3) and third["left"] == pytest.approx(1 / 3)
     assert reach_compensation(reaches(items)[:2]) is None
+
+
+def test_reach_gaze_tells_a_reach_to_the_item_from_a_reach_to_where_the_head_looks():
+    """With the head pan carrying the item's offset as the expert's gaze does (1.2 rad/m) plus its
+    own error, a reach to the item fits (1, 0) on (item, pan) and one to the pan's reading of it
+    (0, 1/1.2); fewer than four reaches with a pan say nothing."""
+    from haf_drake.experiments.coordination import reach_gaze
+
+    rng = np.random.default_rng(1)
+    left = rng.uniform(-0.25, 0.0, 10)
+    pan = 1.2 * left + rng.normal(0.0, 0.08, 10)
+
+    def reaches(command_left):
+        return [{"item_H_m": [0.5, y, -0.4], "command_H_m": [0.45, c, -0.4], "head_pan_rad": p}
+                for y, c, p in zip(left, command_left, pan)]
+
+    to_item = reach_gaze(reaches(left - 0.02))
+    assert to_item["command_left_on"]["item_left"] == pytest.approx(1.0)
+    assert to_item["command_left_on"]["head_pan"] == pytest.approx(0.0, abs=1e-9)
+    assert to_item["head_pan_on_item_left"] == pytest.approx(np.polyfit(left, pan, 1)[0]) and to_item["reaches"] == 10
+    to_pan = reach_gaze(reaches(pan / 1.2) + [None, {"item_H_m": None}])
+    assert to_pan["command_left_on"]["head_pan"] == pytest.approx(1 / 1.2)
+    assert to_pan["command_left_on"]["item_left"] == pytest.approx(0.0, abs=1e-9) and to_pan["reaches"] == 10
+    assert reach_gaze(reaches(left)[:3]) is None

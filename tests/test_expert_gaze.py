@@ -38,11 +38,13 @@ class RecordingExpert(ScriptedExpert):
     def reset(self, *args) -> None:
         super().reset(*args)
         self.ticks = []
+        self.executed_minus_label = []
 
     def act(self, obs):
         cmd = super().act(obs)
         self.ticks.append((obs.t, obs.q.copy(), obs.v.copy(), {k: v[0] for k, v in obs.scene.objects.items()},
                            self.last_label.copy()))
+        self.executed_minus_label.append(cmd - self.last_label)
         return cmd
 
 
@@ -107,10 +109,11 @@ class HeadView:
         return int(self.plant.GetBodyByName(name, self.plant.GetModelInstanceByName(name)).index())
 
 
-def gaze_report(task: str, seed: int, upto: str = "place"):
-    """Run the expert up to the `upto` ("pick" or "place") stance and measure what the head sees
-    in each checked window. Returns rows (approach, t, visible, details), the summary, the expert."""
-    expert = RecordingExpert()
+def gaze_report(task: str, seed: int, upto: str = "place", gaze_noise: float = 0.0):
+    """Run the expert (with `gaze_noise`) up to the `upto` ("pick" or "place") stance and measure
+    what the head sees in each checked window. Returns rows (approach, t, visible, details), the
+    summary, the expert."""
+    expert = RecordingExpert(gaze_noise=gaze_noise)
     result = run_task_episode(task, seed, expert, duration=RUN_FOR[upto])
     times = np.array([t for t, *_ in expert.ticks])
     walk = np.array([cmd[result.station.layout.index("walk")] for *_, cmd in expert.ticks])
@@ -146,8 +149,8 @@ def gaze_report(task: str, seed: int, upto: str = "place"):
     return rows, result.summary, expert
 
 
-def _check(task: str, seed: int, upto: str = "place") -> None:
-    rows, summary, _ = gaze_report(task, seed, upto)
+def _check(task: str, seed: int, upto: str = "place", gaze_noise: float = 0.0) -> None:
+    rows, summary, _ = gaze_report(task, seed, upto, gaze_noise)
     assert not summary.fell, summary
     kinds = {"pick", "pick head"} | (set() if upto == "pick" else {"place", "place head"})
     assert {kind for kind, *_ in rows} == kinds, rows
@@ -168,3 +171,32 @@ def test_basket_in_view_through_pick_approach():
 @pytest.mark.parametrize("task", ["toy_storage", "basket_transfer"])
 def test_target_in_view_through_approaches_more_seeds(task, seed):
     _check(task, seed)
+
+
+def test_gaze_noise_turns_the_executed_head_off_the_item_which_stays_in_view():
+    """`--gaze-noise`: the executed head pan wanders off the clean command the dataset keeps (RMS
+    near the asked 0.12 rad, bounded), nothing else is perturbed, and the toy stays in the image
+    over the approach; its pan no longer says where the item is."""
+    rows, summary, expert = gaze_report("toy_storage", 3, "pick", gaze_noise=0.12)
+    assert not summary.fell
+    hidden = [r for r in rows if not r[2]]
+    assert not hidden, f"toy out of view or head jumping under gaze noise: {hidden}"
+    layout = expert.layout
+    off = np.array(expert.executed_minus_label)
+    head = [layout.index("pan"), layout.index("tilt")]
+    others = [i for i in range(layout.dim) if i not in head]
+    assert np.abs(off[:, others]).max() == 0.0
+    pan_rms = float(np.sqrt(np.mean(off[:, head[0]] ** 2)))
+    assert 0.03 < pan_rms < 0.2, pan_rms            # a few draws in 10 s (0.114 over a whole episode)
+    assert np.abs(off[:, head[0]]).max() <= 2.5 * 0.12 + 1e-9
+    assert np.abs(off[:, head[1]]).max() <= 2.5 * 0.08 + 1e-9
+    assert np.abs(np.diff(off[:, head], axis=0)).max() <= MAX_HEAD_STEP      # a glance, not a jump
+
+
+def test_gaze_noise_is_the_experts_and_must_be_an_rms():
+    from haf_drake.agents.registry import make_policy
+
+    with pytest.raises(ValueError, match="gaze noise"):
+        make_policy("flow:checkpoints/flow_place", 0, gaze_noise=0.1)
+    with pytest.raises(ValueError, match="gaze_noise"):
+        ScriptedExpert(gaze_noise=-0.1)

@@ -36,6 +36,8 @@ CARRY_LEAN = 0.15           # and while carrying (a 0.25 lean tipped a carried b
                             # none for a cloth held at one point (pick_point): leaning while carrying
                             # it lost the cloth on 5 of the first 11 Laundry Loading seeds
 LEAN_SLACK = 0.3            # rad below the image centre a target may sit before the waist leans
+GAZE_NOISE_HOLD = (1.0, 2.0)   # s: the gaze noise draws a new head offset after a time uniform in this
+GAZE_NOISE_CLIP = 2.5       # its bound, in multiples of its RMS (the target stays in the image)
 SIDES = ("left", "right")
 
 
@@ -55,12 +57,21 @@ class ScriptedExpert(TaskPolicy):
     grasp, relative to the pelvis, varies with where the item is seen (without it the expert
     stops within 3 cm of one stance, and the grasp pose is nearly the same in every episode).
     With `restep` the reach does not make up for it: the expert stops at the offset stance, then
-    steps to the right one, as a policy that stopped off should (demonstrations of the correction)."""
+    steps to the right one, as a policy that stopped off should (demonstrations of the correction).
+
+    `gaze_noise` (rad RMS): the executed head pan (and tilt, at 2/3 of it) is offset from where the
+    expert looks by a slowly wandering draw, while the dataset keeps the clean head command; without
+    it the head pan says where the item is (pan = 1.2 x its lateral offset, r = 1.00 at every
+    grasp), so a learner reaches where its own head points, and the item always sits in the image
+    centre. With it the item is seen off centre and the labels turn the head back onto it."""
 
     def __init__(self, noise: float = 0.0, seed: int = 0, resume: int | None = None, stance_noise: float = 0.0,
-                 restep: bool = False):
+                 restep: bool = False, gaze_noise: float = 0.0):
         if restep and not stance_noise:
             raise ValueError("restep corrects a stance moved by stance_noise: give stance_noise > 0")
+        if not gaze_noise >= 0.0:
+            raise ValueError(f"gaze_noise is an RMS in rad, >= 0: got {gaze_noise!r}")
+        self.gaze_noise = float(gaze_noise)
         self.noise = float(noise)
         self.seed = seed
         self.resume = resume
@@ -80,6 +91,10 @@ class ScriptedExpert(TaskPolicy):
         self.obs: Observation | None = None
         self.rng = np.random.default_rng(self.seed + 7919)
         self.stance_rng = np.random.default_rng(self.seed + 104_729)     # its own: DART's draws unchanged
+        self.gaze_rng = np.random.default_rng(self.seed + 130_363)       # and the gaze noise's
+        self.gaze_offset = np.zeros(2)            # executed head (pan, tilt) minus the clean command
+        self.gaze_goal = np.zeros(2)              # where that offset is going
+        self.gaze_next_t = 0.0                    # when the next offset is drawn
         self.perturb = np.zeros(layout.dim)
         self.last_label = self.cmd.copy()
         self.events: list[tuple[float, str, dict]] = []   # (t, what, details): the script's timeline
@@ -128,9 +143,28 @@ class ScriptedExpert(TaskPolicy):
             self.cmd[[self.layout.index(n) for n in ("vx", "vy", "yaw_rate")]] = 0.0
         self._aim_head()
         self.last_label = self.cmd.copy()           # the dataset's action: the clean command
-        if self.noise <= 0.0:
-            return self.cmd.copy()
-        return self._perturbed(self.cmd)
+        executed = self.cmd.copy() if self.noise <= 0.0 else self._perturbed(self.cmd)
+        return executed if self.gaze_noise <= 0.0 else self._gaze_perturbed(executed)
+
+    def _gaze_perturbed(self, cmd: np.ndarray) -> np.ndarray:
+        """The executed head offset from the gaze, as a glance aside: every GAZE_NOISE_HOLD s a new
+        offset is drawn (normal, RMS `gaze_noise` on the pan and 2/3 of it on the tilt, bounded at
+        GAZE_NOISE_CLIP RMS) and the head moves to it as it moves to a gaze (HEAD_TAU low-pass, half
+        of HEAD_RATE); the pan also within PAN_WALKING while walking."""
+        rms = self.gaze_noise * np.array([1.0, 2 / 3])
+        if self.obs.t >= self.gaze_next_t:
+            bound = GAZE_NOISE_CLIP * rms
+            self.gaze_goal = np.clip(self.gaze_rng.normal(0.0, 1.0, 2) * rms, -bound, bound)
+            self.gaze_next_t = self.obs.t + float(self.gaze_rng.uniform(*GAZE_NOISE_HOLD))
+        most = 0.5 * HEAD_RATE * COMMAND_PERIOD
+        self.gaze_offset += np.clip(COMMAND_PERIOD / HEAD_TAU * (self.gaze_goal - self.gaze_offset), -most, most)
+        head = [self.layout.index("pan"), self.layout.index("tilt")]
+        out = cmd.copy()
+        out[head] = np.clip(cmd[head] + self.gaze_offset, self.layout.low[head] + HEAD_MARGIN,
+                            self.layout.high[head] - HEAD_MARGIN)
+        if self.cmd[self.layout.index("walk")] >= 0.5:
+            out[head[0]] = float(np.clip(out[head[0]], -PAN_WALKING, PAN_WALKING))
+        return out
 
     def _perturbed(self, cmd: np.ndarray) -> np.ndarray:
         """DART: a slowly varying perturbation of the arms, head, waist (yaw and pitch), pelvis

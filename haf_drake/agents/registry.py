@@ -19,16 +19,17 @@ def check_steer(policy: str, steer: str | None) -> None:
 def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float = "none",
                 steer: str | None = None, execute: int = 40, samples: int = 1, coherent: int = 0,
                 stance_noise: float = 0.0, blind: bool = False, restep: bool = False, guidance: float = 1.0,
-                guide: str | None = None, min_walk_speed: float = 0.0):
-    """Policy by name: `scripted` (the privileged expert; `noise`, `stance_noise` and `restep` are its)
+                guide: str | None = None, min_walk_speed: float = 0.0, gaze_noise: float = 0.0):
+    """Policy by name: `scripted` (the privileged expert; `noise`, `stance_noise`, `restep` and
+    `gaze_noise` are its)
     or `KIND:RUN` (a trained checkpoint folder; the kind is checked against the checkpoint's
     model), optionally steered by the agent of a `haf-drake steer` run; `blind`: a VLA sees a grey
     image instead of its camera's (for oracle-perception checkpoints); `guidance` w > 1: a flow VLA's
     samples follow classifier-free guidance on its image, on the action groups `guide` (None: all);
     `min_walk_speed` > 0: a VLA's slow walk commands are lifted to that speed (m/s)."""
     check_steer(name, steer)
-    if (stance_noise or restep) and name != "scripted":
-        raise ValueError(f"stance noise and restep are settings of the scripted expert, not of {name!r}")
+    if (stance_noise or restep or gaze_noise) and name != "scripted":
+        raise ValueError(f"stance noise, restep and gaze noise are settings of the scripted expert, not of {name!r}")
     if blind and not name.startswith(("flow:", "haf:")):
         raise ValueError(f"blind is a setting of a flow or HAF VLA (an oracle-perception one), not of {name!r}")
     if (guidance != 1.0 or guide is not None) and not name.startswith("flow:"):
@@ -40,7 +41,7 @@ def make_policy(name: str, seed: int, noise: float = 0.0, latency: str | float =
     if name == "scripted":
         from .experts import ScriptedExpert
 
-        return ScriptedExpert(noise=noise, seed=seed, stance_noise=stance_noise, restep=restep)
+        return ScriptedExpert(noise=noise, seed=seed, stance_noise=stance_noise, restep=restep, gaze_noise=gaze_noise)
     kind, sep, run = name.partition(":")
     if sep and kind in ("haf", "flow", "act") and run:
         from policies.runtime import check_samples

@@ -23,6 +23,7 @@ from .rollouts import RolloutConfig, rollout_worker
 FPS = round(1 / COMMAND_PERIOD)     # frames a second: one per command
 EVAL_SEEDS = range(100, 200)            # held out for evaluation: never collected into a dataset
 TAKEOVER_KEYS = ("switch_t", "taken_over", "milestones_at_switch", "resumed_from", "takeover_refused")
+EXPERT_KNOBS = ("stance_noise", "restep", "gaze_noise")   # the expert's settings an episode records when set
 
 
 def _writer(out: Path, task: str, robot: str):
@@ -66,7 +67,7 @@ def _attempted(out: Path, kept: set[int]) -> dict[int, dict]:
 def _attempt_row(r: dict, takeover: str | None, samples: int) -> dict:
     """The attempts-log row of a rollout result (less `kept`)."""
     row = {k: r[k] for k in ("seed", "score", "milestones", "fell", "duration_s", "wall_time_s")}
-    for key in ("stance_noise", "restep"):
+    for key in EXPERT_KNOBS:
         if r.get(key):
             row[key] = r[key]
     if takeover is not None:
@@ -81,14 +82,15 @@ def _add_episode(writer, r: dict, ok: bool, takeover: str | None, samples: int) 
                        score=r["score"], milestones=r["milestones"], success=ok, fell=r["fell"], ood=r["ood"],
                        extras={"observation.privileged.object_poses": rec["object_poses"], ORACLE_KEY: rec["oracle"]},
                        info={k: r[k] for k in ("milestone_times_s", "duration_s", "noise")}
-                       | {k: r[k] for k in ("stance_noise", "restep") if r.get(k)}
+                       | {k: r[k] for k in EXPERT_KNOBS if r.get(k)}
                        | ({} if takeover is None else
                           {"takeover": takeover, "samples": samples,
                            **{k: r[k] for k in TAKEOVER_KEYS if k != "taken_over"}}))
 
 
 def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", noise: float = 0.0,
-            stance_noise: float = 0.0, restep: bool = False, keep_failed: bool = False, workers: int = 1,
+            stance_noise: float = 0.0, restep: bool = False, gaze_noise: float = 0.0, keep_failed: bool = False,
+            workers: int = 1,
             backend: str = "serial",
             ray_address: str | None = None, max_attempts_factor: float = 2.0, first_seed: int = 0,
             duration: float | None = None, progress: bool = True, qp_solver: str = "osqp",
@@ -102,7 +104,8 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     seeded switch time in `switch_window`, the expert finishes; only its segment is kept, and
     only when the whole task succeeds; `samples`: flow samples averaged into each of its chunks
     (as `eval --samples`); `stance_noise` (m): the expert's stance offsets, and `restep` its step
-    on from there to the unmoved stance (see :class:`~haf_drake.agents.experts.ScriptedExpert`)."""
+    on from there to the unmoved stance, `gaze_noise` (rad RMS) its executed head off its gaze (see
+    :class:`~haf_drake.agents.experts.ScriptedExpert`)."""
     from ..agents.takeover import DEFAULT_WINDOW, switch_time, takeover_duration
     from ..tasks.specs import load_task
 
@@ -110,8 +113,9 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     window = tuple(switch_window or DEFAULT_WINDOW)
     if takeover is None and samples != 1:
         raise ValueError("samples is a setting of the --takeover policy: collect without one runs the expert")
-    if takeover is not None and (stance_noise or restep):
-        raise ValueError("stance noise and restep are settings of the expert's own demonstrations, not of a takeover")
+    if takeover is not None and (stance_noise or restep or gaze_noise):
+        raise ValueError("stance noise, restep and gaze noise are settings of the expert's own demonstrations, "
+                         "not of a takeover")
     if restep and not stance_noise:
         raise ValueError("restep corrects a stance moved by stance noise: give stance_noise > 0")
     if takeover is not None:
@@ -123,7 +127,8 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     kept = set(writer.finished_seeds())
     attempted = _attempted(out, kept)
     for key, value in (("takeover", takeover), ("samples", samples if takeover else None),
-                       ("stance_noise", stance_noise or None), ("restep", restep or None)):
+                       ("stance_noise", stance_noise or None), ("restep", restep or None),
+                       ("gaze_noise", gaze_noise or None)):
         others = {r.get(key, 1 if key == "samples" and r.get("takeover") else None)
                   for r in attempted.values()} - {value}
         if others:
@@ -150,7 +155,8 @@ def collect(task: str, episodes: int, out: str | Path, *, robot: str = "talos", 
     def config(seed: int) -> RolloutConfig:
         switch = None if takeover is None else switch_time(seed, window)
         run_for = duration if duration is not None or switch is None else takeover_duration(limit, switch)
-        return RolloutConfig(task, seed, noise=noise, stance_noise=stance_noise, restep=restep, robot=robot,
+        return RolloutConfig(task, seed, noise=noise, stance_noise=stance_noise, restep=restep,
+                             gaze_noise=gaze_noise, robot=robot,
                              record=True, duration=run_for, qp_solver=qp_solver, policy=takeover or "scripted",
                              samples=samples, takeover_at=switch)
 
@@ -201,7 +207,8 @@ def regenerate(src: str | Path, out: str | Path, *, workers: int = 1, backend: s
         cut = float(extra["duration_s"])            # a kept failure ran to its limit; a success ends itself
         configs.append(RolloutConfig(task, seed, noise=float(extra.get("noise") or 0.0),
                                      stance_noise=float(extra.get("stance_noise") or 0.0),
-                                     restep=bool(extra.get("restep")), robot=robot, record=True,
+                                     restep=bool(extra.get("restep")),
+                                     gaze_noise=float(extra.get("gaze_noise") or 0.0), robot=robot, record=True,
                                      duration=max(limit, cut + 10.0) if e["success"] else cut, qp_solver=qp_solver,
                                      policy=takeover or "scripted", samples=samples,
                                      takeover_at=None if takeover is None else float(extra["switch_t"])))

@@ -145,6 +145,26 @@ def reach_compensation(first_reaches: Sequence[dict | None]) -> dict | None:
             "reaches": len(pairs)}
 
 
+def reach_gaze(first_reaches: Sequence[dict | None]) -> dict | None:
+    """Whether the first closing reach of each episode goes where the item is or where the head
+    looks: the slope of the head pan at the close on the item's left offset (the expert's gaze:
+    1.2 rad/m on Toy Storage, r = 1.00), and the joint least-squares fit of the commanded hand's
+    left offset on the item's left offset and the head pan (`command_left_on`: m/m and m/rad; a
+    reach that reads the pan has the second, one that sees the item the first). None with fewer
+    than 4 reaches recording a pan."""
+    rows = [(r["item_H_m"][1], r["head_pan_rad"], r["command_H_m"][1]) for r in first_reaches
+            if r and r.get("item_H_m") is not None and r.get("head_pan_rad") is not None]
+    if len(rows) < 4:
+        return None
+    item, pan, command = np.asarray(rows, float).T
+    d_item = item - item.mean()
+    pan_slope = float(d_item @ (pan - pan.mean()) / (d_item @ d_item)) if d_item @ d_item > 1e-12 else None
+    coef, *_ = np.linalg.lstsq(np.column_stack([item, pan, np.ones_like(item)]), command, rcond=None)
+    return {"head_pan_on_item_left": pan_slope,
+            "command_left_on": {"item_left": float(coef[0]), "head_pan": float(coef[1])},
+            "reaches": len(rows)}
+
+
 def pose_columns(pose_names: list[str], body: str) -> list[int]:
     """The recording's columns of `body`'s pose: x, y, z, qw, qx, qy, qz."""
     return [pose_names.index(f"{body}.{c}") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
@@ -189,6 +209,8 @@ class CoordinationMeter:
             self.arm_of[k] = [i for i in self.joint_groups["manip"]
                               if self.robot.model.getJointId(spec.channels[i].joint) in support]
         self.i_yaw, self.i_pitch = spec.channel_index("yaw"), spec.channel_index("pitch")
+        pan_joint = spec.channels[spec.channel_index("pan")].joint
+        self.i_head_pan = state_names.index(pan_joint) if pan_joint in state_names else None
         self.soles = [robot.frame[f.sole_frame] for f in spec.feet.values()]
         hx, hy = spec.foot_half_size
         self.sole_corners = np.array([[hx, hy, 0.0], [hx, -hy, 0.0], [-hx, -hy, 0.0], [-hx, hy, 0.0]])
@@ -282,6 +304,7 @@ class CoordinationMeter:
                 "waist_pitch_change_rad": float(np.ptp(action[window.start:window.stop, self.i_pitch])),
                 "waist_yaw_change_rad": float(np.ptp(action[window.start:window.stop, self.i_yaw])),
                 "com_margin_min_m": float(np.min(margins)),
+                "head_pan_rad": None if self.i_head_pan is None else float(state[t_close, self.i_head_pan]),
                 **self.reach_misses(state[t_close], action[t_close], poses[t_close], hand),
             })
         arm_speed_all = smoothed(speed(action[:, self.joint_groups["manip"]], dt), win)

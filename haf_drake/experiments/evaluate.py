@@ -12,7 +12,7 @@ import numpy as np
 from ..agents.registry import make_policy
 from ..tasks.rollout import success
 from .coordination import HEADLINE as COORDINATION_HEADLINE
-from .coordination import reach_compensation
+from .coordination import reach_compensation, reach_gaze
 from .executor import is_error, run_map
 from .recipe import Recipe
 from .report import mean_of, success_interval, write_jsonl
@@ -92,7 +92,8 @@ def evaluate(policy: str, tasks: list[str], seeds: list[int], *, ood: bool = Fal
                     "jerk_rms": mean_of(r.get("jerk_rms") for r in rs),
                     "coordination": {k: mean_of((r.get("coordination") or {}).get(k) for r in rs)
                                      for k in COORDINATION_HEADLINE},
-                    "reach_compensation": reach_compensation([first_reach(r) for r in rs])}
+                    "reach_compensation": reach_compensation([first_reach(r) for r in rs]),
+                    "reach_gaze": reach_gaze([first_reach(r) for r in rs])}
     average = float(np.mean([v["score"] for v in table.values()])) if table else 0.0
     return {"policy": policy, "steer": steer, "latency": latency, "ood": ood, "seeds": seeds, "execute": execute,
             "samples": samples, "coherent": coherent, "blind": blind, "guidance": guidance,

@@ -22,6 +22,7 @@ class RolloutConfig:
     noise: float = 0.0
     stance_noise: float = 0.0           # the scripted expert's stance offsets (m)
     restep: bool = False                # ... then a step on to the unmoved stance
+    gaze_noise: float = 0.0             # the scripted expert's executed head off its gaze (rad RMS)
     robot: str = "talos"
     record: bool = False
     duration: float | None = None
@@ -46,7 +47,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     if cfg.takeover_at is None:
         policy = make_policy(cfg.policy, cfg.seed, cfg.noise, cfg.latency, cfg.steer, cfg.execute, cfg.samples,
                              cfg.coherent, cfg.stance_noise, cfg.blind, cfg.restep, cfg.guidance,
-                             cfg.guide, cfg.min_walk_speed)
+                             cfg.guide, cfg.min_walk_speed, cfg.gaze_noise)
     else:
         from ..agents.takeover import TakeoverPolicy
 
@@ -56,7 +57,7 @@ def rollout_worker(cfg: RolloutConfig) -> dict:
     result = run_task_episode(cfg.task, cfg.seed, policy, ood=cfg.ood, robot=cfg.robot, record=cfg.record,
                               duration=cfg.duration, record_html=cfg.record_html, qp_solver=cfg.qp_solver)
     out = dict(result.summary.to_json(), policy=cfg.policy, noise=cfg.noise, stance_noise=cfg.stance_noise,
-               restep=cfg.restep,
+               restep=cfg.restep, gaze_noise=cfg.gaze_noise,
                steer=cfg.steer, latency=cfg.latency,
                qp_solver=cfg.qp_solver, execute=cfg.execute, samples=cfg.samples, coherent=cfg.coherent,
                blind=cfg.blind, guidance=cfg.guidance, guide=cfg.guide, min_walk_speed=cfg.min_walk_speed,
