@@ -343,13 +343,13 @@ def test_a_perception_head_learns_its_numbers_round_trips_and_leaves_sampling_al
     level = torch.tensor([-1.0, 0.0, 1.0])                              # the numbers: each image's brightness
     batch["image"] = (128 + 60 * level).to(torch.uint8)[:, None, None, None].expand_as(batch["image"]).clone()
     batch["aux"] = mean + std * level[:, None]
-    plain = float(m.compute_loss(batch, generator=torch.Generator().manual_seed(1))[0])   # no head: aux unread
+    plain = float(m.compute_loss(batch, generator=torch.Generator().manual_seed(1))[0].detach())   # no head: aux unread
     m = with_aux_head(m, mean, std, weight=0.5, seed=2)
     assert (m.config.aux_dims, m.config.aux_weight) == (2, 0.5)
     assert torch.equal(m.sample_actions(obs, generator=torch.Generator().manual_seed(3)), before)   # never read
     loss, info = m.compute_loss(batch, generator=torch.Generator().manual_seed(1))
     zero_start = ((batch["aux"] - mean) / std).pow(2).mean()            # the last layer starts at zero
-    assert float(loss) == pytest.approx(plain + 0.5 * float(zero_start), rel=1e-5)
+    assert float(loss.detach()) == pytest.approx(plain + 0.5 * float(zero_start), rel=1e-5)
     assert info["aux_rms"] == pytest.approx(float((batch["aux"] - mean).pow(2).mean().sqrt()), rel=1e-5)
     m.train()
     opt = torch.optim.Adam(m.parameters(), lr=3e-3)
