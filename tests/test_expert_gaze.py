@@ -149,8 +149,8 @@ def gaze_report(task: str, seed: int, upto: str = "place", gaze_noise: float = 0
     return rows, result.summary, expert
 
 
-def _check(task: str, seed: int, upto: str = "place", gaze_noise: float = 0.0) -> None:
-    rows, summary, _ = gaze_report(task, seed, upto, gaze_noise)
+def _check(task: str, seed: int, upto: str = "place") -> None:
+    rows, summary, _ = gaze_report(task, seed, upto)
     assert not summary.fell, summary
     kinds = {"pick", "pick head"} | (set() if upto == "pick" else {"place", "place head"})
     assert {kind for kind, *_ in rows} == kinds, rows

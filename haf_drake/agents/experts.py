@@ -41,6 +41,13 @@ GAZE_NOISE_CLIP = 2.5       # its bound, in multiples of its RMS (the target sta
 SIDES = ("left", "right")
 
 
+def _head_step(current, goal, rate: float = HEAD_RATE):
+    """One command's move of a head angle (or array of them) towards `goal`: the HEAD_TAU
+    low-pass, at most `rate` rad/s (a teleoperator's head moves smoothly)."""
+    most = rate * COMMAND_PERIOD                     # rad a command may turn the head
+    return current + np.clip(COMMAND_PERIOD / HEAD_TAU * (goal - current), -most, most)
+
+
 def _fingers_dir(yaw: float, down: float = np.pi / 4) -> np.ndarray:
     """Finger pointing direction: along the heading, tilted down by `down`."""
     return np.array([np.cos(yaw) * np.cos(down), np.sin(yaw) * np.cos(down), -np.sin(down)])
@@ -156,8 +163,7 @@ class ScriptedExpert(TaskPolicy):
             bound = GAZE_NOISE_CLIP * rms
             self.gaze_goal = np.clip(self.gaze_rng.normal(0.0, 1.0, 2) * rms, -bound, bound)
             self.gaze_next_t = self.obs.t + float(self.gaze_rng.uniform(*GAZE_NOISE_HOLD))
-        most = 0.5 * HEAD_RATE * COMMAND_PERIOD
-        self.gaze_offset += np.clip(COMMAND_PERIOD / HEAD_TAU * (self.gaze_goal - self.gaze_offset), -most, most)
+        self.gaze_offset = _head_step(self.gaze_offset, self.gaze_goal, 0.5 * HEAD_RATE)
         head = [self.layout.index("pan"), self.layout.index("tilt")]
         out = cmd.copy()
         out[head] = np.clip(cmd[head] + self.gaze_offset, self.layout.low[head] + HEAD_MARGIN,
@@ -301,14 +307,9 @@ class ScriptedExpert(TaskPolicy):
         if self.cmd[self.layout.index("walk")] >= 0.5:
             pan = float(np.clip(pan, -PAN_WALKING, PAN_WALKING))
         pan = float(np.clip(pan, lo[i_pan], hi[i_pan]))
-
-        def toward(current: float, goal: float) -> float:
-            most = HEAD_RATE * COMMAND_PERIOD                # rad a command may turn the head
-            return current + float(np.clip(COMMAND_PERIOD / HEAD_TAU * (goal - current), -most, most))
-
-        self.cmd[i_pan] = toward(self.cmd[i_pan], pan)
-        self.cmd[i_tilt] = toward(self.cmd[i_tilt], tilt)
-        self.lean = float(np.clip(toward(self.lean, lean), 0.0, max_lean))
+        self.cmd[i_pan] = _head_step(self.cmd[i_pan], pan)
+        self.cmd[i_tilt] = _head_step(self.cmd[i_tilt], tilt)
+        self.lean = float(np.clip(_head_step(self.lean, lean), 0.0, max_lean))
         self.cmd[i_pitch] = self.waist_pitch + self.lean
 
     def posture(self, *, squat: float | None = None, pitch: float | None = None, waist_yaw: float | None = None,
